@@ -1,0 +1,63 @@
+"""``taichi-dem`` command line: thin wrappers around the library.
+
+Each subcommand lives beside the code it drives and exposes ``register(subparsers)``,
+which adds its parser and sets ``func``; this module only assembles them. Units on the
+command line follow the paper (mm/s, µm, mm) where a subcommand says so in ``--help``.
+Invalid arguments exit with status 2 and one line naming the flag and its valid range.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib import import_module
+
+# module path -> each must define register(subparsers)
+_COMMANDS = [
+    "taichi_dem.demo",            # settle: the settling demo
+    "taichi_dem.scenes.spread_cli",  # spread: one roller pass (the main job)
+    "taichi_dem.study.cli",       # fit, optimize, study
+    "benchmarks.cli",             # bench (only when run from a source checkout)
+]
+
+
+class UsageError(ValueError):
+    """Bad flag or config value: reported in one line, exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="taichi-dem",
+        description="DEM simulation of roller powder spreading for SLS, and the response-surface "
+        "/ NSGA-II study built on it. SI units inside the library; flags use the paper's units "
+        "(mm/s, µm, mm) where a subcommand says so.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in _COMMANDS:
+        try:
+            mod = import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name and (name.startswith(exc.name) or exc.name.startswith("benchmarks")):
+                continue  # optional part not present (e.g. benchmarks outside a checkout)
+            raise
+        mod.register(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as exc:
+        print(f"taichi-dem {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

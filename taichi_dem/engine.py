@@ -1,0 +1,302 @@
+"""Device state and the per-step kernels (one phase each): integrate, contact forces, history remap.
+
+State (structure of arrays, one field per attribute) is kept apart from parameters (the
+per-material-pair table, precomputed on the host by :meth:`ContactModel.pair_table`).
+
+Precision: positions are always float64 (a 20 mm coordinate in float32 has a ~1 nm step while
+overlaps are 5–200 nm); ``real`` (float32 or float64, the ``precision`` option) is used for
+velocities, forces, torques, radii, masses and contact history. Relative positions are formed
+in float64 and then cast, so float32 loses nothing on position resolution.
+
+Integration: velocity Verlet in its kick-drift form. After a force evaluation at t the
+velocity is kicked by a full dt (a half dt right after a synchronisation point) and the
+position drifted; forces are then evaluated once with the half-step velocity, so the contact
+history is advanced exactly once per step with the same velocity the damping sees (the
+"synchronised" scheme used by LAMMPS). ``sync()`` applies the closing half kick, so velocities
+read by ``state()`` are full-step values.
+
+Forces are gathered: each particle sums its own contacts from a full Verlet list, without float
+atomics. Both sides of a pair evaluate the same expressions on exactly negated inputs, so the
+pair forces cancel bit for bit (momentum is conserved to round-off) and a run is reproducible
+on any backend.
+"""
+
+import numpy as np
+import taichi as ti
+
+from .contact import CONSTANT_TORQUE, EPSD, NONE
+from .forces.hertz_mindlin import mindlin_tangential, normal_force
+from .forces.rolling import constant_torque, epsd_torque, rolling_part
+from .neighbor import NeighborList
+from .walls import wall_geometry
+
+REBUILD, NAN, LEFT_DOMAIN = 1, 2, 4
+
+
+@ti.func
+def not_finite(x):
+    """True if any component of the float64 vector x is NaN or ±inf (bit test: immune to fast_math)."""
+    bad = False
+    for a in ti.static(range(3)):
+        bits = ti.bit_cast(x[a], ti.u64)
+        if (bits & ti.u64(0x7FF0000000000000)) == ti.u64(0x7FF0000000000000):
+            bad = True
+    return bad
+
+
+@ti.data_oriented
+class Engine:
+    def __init__(self, capacity, n_materials, pair_table, model, domain, walls, wall_packed,
+                 real, gravity, skin, max_neighbors, cell_size):
+        self.capacity = int(capacity)
+        self.real = real
+        self.model = model
+        self.lo = domain.lo
+        self.hi = domain.hi
+        self.L = domain.size
+        self.periodic = domain.periodic
+        self.gravity = tuple(float(g) for g in gravity)
+        self.skin = float(skin)
+        self.use_tangential = model.tangential != "none"
+        self.rolling = model.rolling_id
+        self.clamp = model.damping != "paper"
+        self.eta_r = float(model.rolling_damping)
+        self.wall_kinds = tuple(w.kind for w in walls)
+        self.n_walls = len(walls)
+        self.K = int(max_neighbors)
+        nw = max(self.n_walls, 1)
+        cap = self.capacity
+        vec = lambda dt, shape: ti.Vector.field(3, dt, shape=shape)  # noqa: E731
+        # -- particle state
+        self.x = vec(ti.f64, cap)
+        self.x_ref = vec(ti.f64, cap)
+        self.v = vec(real, cap)
+        self.vp = vec(real, cap)   # predicted full-step velocity, for the normal dashpot
+        self.w = vec(real, cap)
+        self.f = vec(real, cap)
+        self.t = vec(real, cap)
+        self.radius = ti.field(real, cap)
+        self.mass = ti.field(real, cap)
+        self.inv_inertia = ti.field(real, cap)
+        self.mat = ti.field(ti.i32, cap)
+        # -- contact history, aligned with the neighbour list rows; walls get their own slots
+        self.xi = vec(real, (cap, self.K))
+        self.xi_tmp = vec(real, (cap, self.K))
+        self.xi_w = vec(real, (cap, nw))
+        if self.rolling == EPSD:
+            self.mr = vec(real, (cap, self.K))
+            self.mr_tmp = vec(real, (cap, self.K))
+            self.mr_w = vec(real, (cap, nw))
+        # -- parameters: material-pair table, walls
+        m = max(n_materials, 1)
+        self.pair = {k: ti.field(real, (m, m)) for k in ("e_star", "g_star", "damp", "mu", "mu_r")}
+        for k, fld in self.pair.items():
+            fld.from_numpy(np.asarray(pair_table[k], dtype=np.float32 if real == ti.f32 else np.float64))
+        self.w_origin = vec(ti.f64, nw)
+        self.w_axis = vec(ti.f64, nw)
+        self.w_vel = vec(ti.f64, nw)
+        self.w_omega = vec(ti.f64, nw)
+        self.w_radius = ti.field(ti.f64, nw)
+        self.w_mat = ti.field(ti.i32, nw)
+        for k, (wall, pk) in enumerate(zip(walls, wall_packed)):
+            self.set_wall(k, pk, model.material_id(wall.material))
+        self.bad_particle = ti.field(ti.i32, shape=())
+        self.nl = NeighborList(cap, self.K, domain.lo, domain.hi, domain.periodic, cell_size)
+
+    def set_wall(self, k, pk, mat_id):
+        self.w_origin[k] = pk["origin"]
+        self.w_axis[k] = pk["axis"]
+        self.w_vel[k] = pk["velocity"]
+        self.w_omega[k] = pk["omega"]
+        self.w_radius[k] = pk["radius"]
+        self.w_mat[k] = mat_id
+
+    # ------------------------------------------------------------------ integrate
+    @ti.kernel
+    def integrate(self, n: ti.i32, kick: ti.f64, dt: ti.f64) -> ti.i32:
+        """Kick (v += kick·a), drift (x += dt·v), wrap periodic axes; returns REBUILD/NAN/LEFT bits."""
+        g = ti.Vector(self.gravity, dt=self.real)
+        k = ti.cast(kick, self.real)
+        self.bad_particle[None] = n
+        code = 0
+        max_d2 = 0.0
+        for i in range(n):
+            a = self.f[i] / self.mass[i] + g
+            v = self.v[i] + k * a
+            self.v[i] = v
+            self.vp[i] = v + ti.cast(0.5 * dt, self.real) * a
+            self.w[i] = self.w[i] + k * self.inv_inertia[i] * self.t[i]
+            x = self.x[i] + dt * ti.cast(v, ti.f64)
+            xr = self.x_ref[i]
+            for a in ti.static(range(3)):
+                if ti.static(self.periodic[a]):
+                    if x[a] < self.lo[a]:
+                        x[a] += self.L[a]
+                        xr[a] += self.L[a]
+                    elif x[a] >= self.hi[a]:
+                        x[a] -= self.L[a]
+                        xr[a] -= self.L[a]
+            self.x[i] = x
+            self.x_ref[i] = xr
+            if not_finite(x):
+                ti.atomic_or(code, NAN)
+                ti.atomic_min(self.bad_particle[None], i)
+            else:
+                for a in ti.static(range(3)):
+                    if ti.static(not self.periodic[a]):
+                        if x[a] < self.lo[a] or x[a] > self.hi[a]:
+                            ti.atomic_or(code, LEFT_DOMAIN)
+                            ti.atomic_min(self.bad_particle[None], i)
+                ti.atomic_max(max_d2, (x - xr).norm_sqr())
+        if max_d2 > 0.25 * self.skin * self.skin:
+            code |= REBUILD
+        return code
+
+    @ti.kernel
+    def sync(self, n: ti.i32, kick: ti.f64):
+        """Closing half kick: brings velocities to the full step."""
+        g = ti.Vector(self.gravity, dt=self.real)
+        k = ti.cast(kick, self.real)
+        for i in range(n):
+            self.v[i] += k * (self.f[i] / self.mass[i] + g)
+            self.w[i] += k * self.inv_inertia[i] * self.t[i]
+
+    # ------------------------------------------------------------------ neighbours
+    def rebuild(self, n: int) -> int:
+        code = self.nl.build(n, self.x, self.radius, self.skin)
+        if code == 0:
+            self.remap_history(n)
+        return code
+
+    @ti.kernel
+    def remap_history(self, n: ti.i32):
+        """Carry each pair's history from the old list row to the new one; new pairs start at 0."""
+        for i in range(n):
+            old = self.nl.count[i]
+            new = self.nl.count_new[i]
+            for k in range(new):
+                j = self.nl.nb_new[i, k]
+                h = ti.Vector.zero(self.real, 3)
+                hm = ti.Vector.zero(self.real, 3)
+                for q in range(old):
+                    if self.nl.nb[i, q] == j:
+                        h = self.xi[i, q]
+                        if ti.static(self.rolling == EPSD):
+                            hm = self.mr[i, q]
+                        break
+                self.xi_tmp[i, k] = h
+                if ti.static(self.rolling == EPSD):
+                    self.mr_tmp[i, k] = hm
+            for k in range(new):
+                self.nl.nb[i, k] = self.nl.nb_new[i, k]
+                self.xi[i, k] = self.xi_tmp[i, k]
+                if ti.static(self.rolling == EPSD):
+                    self.mr[i, k] = self.mr_tmp[i, k]
+            self.nl.count[i] = new
+            self.x_ref[i] = self.x[i]
+
+    # ------------------------------------------------------------------ forces
+    @ti.func
+    def contact(self, mi, mj, n, delta, vc, vn_pred, w_rel, r_eff, m_eff, arm, inv_i_sum, inertia_r,
+                xi, mr, dt, hist_dt, f_coh):
+        """Compose the slots for one contact: returns (force on i, torque on i, xi, mr)."""
+        vn = vc.dot(n)
+        f_n, f_el = normal_force(self.pair["e_star"][mi, mj], r_eff, m_eff,
+                                 self.pair["damp"][mi, mj], delta, vn_pred, self.clamp)
+        force = -f_n * n
+        torque = ti.Vector.zero(self.real, 3)
+        if ti.static(self.use_tangential):
+            vt = vc - vn * n
+            f_t, xi = mindlin_tangential(xi, n, vt, hist_dt, self.pair["g_star"][mi, mj], r_eff, m_eff,
+                                         self.pair["damp"][mi, mj], delta, self.pair["mu"][mi, mj],
+                                         f_el + f_coh)
+            force += f_t
+            torque += (arm * n).cross(f_t)
+        if ti.static(self.rolling == CONSTANT_TORQUE):
+            torque += constant_torque(rolling_part(w_rel, n), self.pair["mu_r"][mi, mj], f_n,
+                                      r_eff, inv_i_sum, dt)
+        elif ti.static(self.rolling == EPSD):
+            s_n = 2.0 * self.pair["e_star"][mi, mj] * ti.sqrt(r_eff * delta)  # eq. 10
+            m_r, mr = epsd_torque(mr, n, rolling_part(w_rel, n), hist_dt, self.pair["mu_r"][mi, mj],
+                                  f_n, r_eff, s_n, inertia_r, self.eta_r)
+            torque += m_r
+        return force, torque, xi, mr
+
+    @ti.kernel
+    def compute_forces(self, n: ti.i32, t: ti.f64, dt_: ti.f64, hist_dt_: ti.f64):
+        """Forces and torques at time t; contact history advances by hist_dt (0 when forces
+        are only re-evaluated, e.g. at start-up, so history is never advanced twice)."""
+        dt = ti.cast(dt_, self.real)
+        hist_dt = ti.cast(hist_dt_, self.real)
+        for i in range(n):
+            xi_pos = self.x[i]
+            ri = self.radius[i]
+            mi = self.mat[i]
+            vi = self.v[i]
+            vpi = self.vp[i]
+            wi = self.w[i]
+            m_i = self.mass[i]
+            inv_ii = self.inv_inertia[i]
+            force = ti.Vector.zero(self.real, 3)
+            torque = ti.Vector.zero(self.real, 3)
+            zero3 = ti.Vector.zero(self.real, 3)
+            for k in range(self.nl.count[i]):
+                j = self.nl.nb[i, k]
+                d = ti.cast(self.nl.min_image(self.x[j] - xi_pos), self.real)
+                rj = self.radius[j]
+                rs = ri + rj
+                dist2 = d.norm_sqr()
+                if dist2 < rs * rs:
+                    dist = ti.sqrt(dist2)
+                    nrm = d / dist
+                    m_j = self.mass[j]
+                    inv_ij = self.inv_inertia[j]
+                    vc = (vi - self.v[j]) + (ri * wi + rj * self.w[j]).cross(nrm)
+                    mr = zero3
+                    inertia_r = ti.cast(0.0, self.real)
+                    if ti.static(self.rolling == EPSD):
+                        mr = self.mr[i, k]
+                        inertia_r = 1.0 / (1.0 / (1.0 / inv_ii + m_i * ri * ri)
+                                           + 1.0 / (1.0 / inv_ij + m_j * rj * rj))
+                    fc, tc, h, mr = self.contact(mi, self.mat[j], nrm, rs - dist, vc,
+                                                 (vpi - self.vp[j]).dot(nrm), wi - self.w[j],
+                                                 ri * rj / rs, m_i * m_j / (m_i + m_j), ri,
+                                                 inv_ii + inv_ij, inertia_r, self.xi[i, k], mr, dt,
+                                                 hist_dt, 0.0)
+                    force += fc
+                    torque += tc
+                    self.xi[i, k] = h
+                    if ti.static(self.rolling == EPSD):
+                        self.mr[i, k] = mr
+                else:
+                    self.xi[i, k] = zero3
+                    if ti.static(self.rolling == EPSD):
+                        self.mr[i, k] = zero3
+            for w in ti.static(range(self.n_walls)):
+                h, nw, vs, ws = wall_geometry(self.wall_kinds[w], self.w_origin[w], self.w_axis[w],
+                                              self.w_radius[w], self.w_vel[w], self.w_omega[w],
+                                              xi_pos, t)
+                delta = ri - ti.cast(h, self.real)
+                if delta > 0.0:
+                    nrm = ti.cast(nw, self.real)
+                    vc = (vi - ti.cast(vs, self.real)) + (ri * wi).cross(nrm)
+                    mr = zero3
+                    inertia_r = ti.cast(0.0, self.real)
+                    if ti.static(self.rolling == EPSD):
+                        mr = self.mr_w[i, w]
+                        inertia_r = 1.0 / inv_ii + m_i * ri * ri
+                    fc, tc, hist, mr = self.contact(mi, self.w_mat[w], nrm, delta, vc,
+                                                    (vpi - ti.cast(vs, self.real)).dot(nrm),
+                                                    wi - ti.cast(ws, self.real), ri, m_i, ri, inv_ii,
+                                                    inertia_r, self.xi_w[i, w], mr, dt, hist_dt, 0.0)
+                    force += fc
+                    torque += tc
+                    self.xi_w[i, w] = hist
+                    if ti.static(self.rolling == EPSD):
+                        self.mr_w[i, w] = mr
+                else:
+                    self.xi_w[i, w] = zero3
+                    if ti.static(self.rolling == EPSD):
+                        self.mr_w[i, w] = zero3
+            self.f[i] = force
+            self.t[i] = torque

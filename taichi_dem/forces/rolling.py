@@ -1,0 +1,48 @@
+"""Rolling resistance laws (``ContactModel(rolling=...)``): "constant_torque" and "epsd".
+
+Conventions: see :mod:`taichi_dem.forces`. ``w_roll`` is the rolling part of the relative
+angular velocity ω_i - ω_j (its component along n, twisting, removed); the returned torque
+acts on particle i, the partner gets the opposite torque.
+
+* constant_torque: M = -μ_r F_n R* ω̂_roll (the issue's directional constant torque, R* = R_i
+  on a wall). To avoid chatter, |M| is capped at what would stop the relative rolling in
+  one step, |ω_roll| / ((1/I_i + 1/I_j) dt), so a stopped sphere stays stopped.
+* epsd: elastic-plastic spring-dashpot (Ai et al. 2011, LIGGGHTS "epsd2" stiffness):
+  k_r = 2.25 S_n μ_r² R*², spring torque accumulated from ω_roll dt and capped at
+  μ_r R* F_n; a viscous term C_r = 2 η_r sqrt(I_r k_r) acts while the spring is elastic.
+"""
+import taichi as ti
+
+from .hertz_mindlin import project_history
+
+
+@ti.func
+def rolling_part(w_rel, n):
+    return w_rel - w_rel.dot(n) * n
+
+
+@ti.func
+def constant_torque(w_roll, mu_r, f_n, r_eff, inv_inertia_sum, dt):
+    m = ti.zero(w_roll)
+    w = w_roll.norm()
+    if w > 0.0:
+        mag = ti.min(mu_r * f_n * r_eff, w / (inv_inertia_sum * dt))
+        m = -mag / w * w_roll
+    return m
+
+
+@ti.func
+def epsd_torque(m_spring, n, w_roll, dt, mu_r, f_n, r_eff, s_n, inertia_r, eta_r):
+    """Returns (torque on i, updated spring torque)."""
+    k_r = 2.25 * s_n * mu_r * mu_r * r_eff * r_eff
+    m_spring = project_history(m_spring, n) - k_r * w_roll * dt
+    cap = mu_r * r_eff * f_n
+    mag = m_spring.norm()
+    m_total = m_spring
+    if mag >= cap:
+        if mag > 0.0:
+            m_spring *= cap / mag
+        m_total = m_spring
+    else:
+        m_total = m_spring - 2.0 * eta_r * ti.sqrt(inertia_r * k_r) * w_roll
+    return m_total, m_spring

@@ -1,0 +1,125 @@
+"""Neighbour search on the device: uniform cell grid by counting sort, then a Verlet list.
+
+* Cells: the box is cut into ``nc[a] = floor(L[a] / h)`` cells per axis, h ≥ the largest
+  interaction range (2 r_max + skin + any cohesion range), so every partner of a particle lies
+  in its 27 surrounding cells. Periodic axes wrap; with only 1–2 cells along a periodic axis the
+  stencil visits each distinct cell once. A periodic length must be ≥ 2 × the search range
+  (minimum image), which the Simulation checks.
+* Counting sort: counts by atomic add, an exclusive prefix sum and the scatter run as serial
+  loops (Taichi's PrefixSumExecutor does not run on the CPU; a serial scan over ~10⁴ cells
+  costs ~20 µs), so the order inside a cell is the particle order: the list is deterministic.
+* Verlet list (full: each pair appears in both rows, which lets force kernels gather without
+  float atomics): row i holds every j with |x_j - x_i| < r_i + r_j + skin, in fixed capacity
+  ``K`` per particle. Overflow is counted and reported with the first offending particle; it is
+  never silently truncated. The list is rebuilt when some particle has moved more than skin/2
+  since the last build (checked by the integrator).
+"""
+
+import taichi as ti
+
+OVERFLOW = 8  # error bit returned by build()
+
+
+@ti.data_oriented
+class NeighborList:
+    def __init__(self, capacity: int, max_neighbors: int, lo, hi, periodic, cell_size: float):
+        self.capacity = int(capacity)
+        self.K = int(max_neighbors)
+        self.lo = tuple(float(v) for v in lo)
+        self.L = tuple(float(h - l) for l, h in zip(lo, hi))
+        self.periodic = tuple(bool(p) for p in periodic)
+        self.nc = tuple(max(1, int(L // cell_size)) for L in self.L)
+        self.h = tuple(L / n for L, n in zip(self.L, self.nc))
+        self.n_cells = self.nc[0] * self.nc[1] * self.nc[2]
+        self.cell_start = ti.field(ti.i32, shape=self.n_cells + 1)
+        self.cell_fill = ti.field(ti.i32, shape=self.n_cells)
+        self.cell_of = ti.field(ti.i32, shape=self.capacity)
+        self.sorted_ids = ti.field(ti.i32, shape=self.capacity)
+        self.nb = ti.field(ti.i32, shape=(self.capacity, self.K))       # current list
+        self.count = ti.field(ti.i32, shape=self.capacity)
+        self.nb_new = ti.field(ti.i32, shape=(self.capacity, self.K))   # list being built
+        self.count_new = ti.field(ti.i32, shape=self.capacity)
+        self.overflow_particle = ti.field(ti.i32, shape=())
+        self.overflow_count = ti.field(ti.i32, shape=())
+
+    def bytes_per_particle(self) -> float:
+        return (4 * (2 + 2 * self.K + 2)) + 8.0 * self.n_cells / max(self.capacity, 1)
+
+    @ti.func
+    def min_image(self, d):
+        for a in ti.static(range(3)):
+            if ti.static(self.periodic[a]):
+                d[a] -= self.L[a] * ti.round(d[a] / self.L[a])
+        return d
+
+    @ti.func
+    def cell_coords(self, x):
+        c = ti.Vector([0, 0, 0])
+        for a in ti.static(range(3)):
+            c[a] = ti.min(ti.max(int(ti.floor((x[a] - self.lo[a]) / self.h[a])), 0), self.nc[a] - 1)
+        return c
+
+    @ti.func
+    def cell_index(self, c):
+        return (c[2] * self.nc[1] + c[1]) * self.nc[0] + c[0]
+
+    @ti.kernel
+    def build(self, n: ti.i32, x: ti.template(), radius: ti.template(), skin: ti.f64) -> ti.i32:
+        """Fill ``nb_new``/``count_new`` for the first n particles. Returns OVERFLOW or 0."""
+        for c in self.cell_fill:
+            self.cell_fill[c] = 0
+        for i in range(n):
+            c = self.cell_index(self.cell_coords(x[i]))
+            self.cell_of[i] = c
+            ti.atomic_add(self.cell_fill[c], 1)
+        ti.loop_config(serialize=True)
+        for c in range(self.n_cells):  # exclusive scan; fill reset for the scatter
+            if c == 0:
+                self.overflow_count[None] = 0
+                self.overflow_particle[None] = n
+                self.cell_start[0] = 0
+            self.cell_start[c + 1] = self.cell_start[c] + self.cell_fill[c]
+            self.cell_fill[c] = 0
+        ti.loop_config(serialize=True)
+        for i in range(n):  # stable scatter: particle order kept inside each cell
+            c = self.cell_of[i]
+            self.sorted_ids[self.cell_start[c] + self.cell_fill[c]] = i
+            self.cell_fill[c] += 1
+        for i in range(n):
+            xi = x[i]
+            ri = ti.cast(radius[i], ti.f64)
+            ci = self.cell_coords(xi)
+            cnt = 0
+            lo_off = ti.Vector([-1, -1, -1])
+            hi_off = ti.Vector([1, 1, 1])
+            for a in ti.static(range(3)):
+                if ti.static(self.periodic[a] and self.nc[a] < 3):
+                    lo_off[a] = 0
+                    hi_off[a] = self.nc[a] - 1
+            for dz in range(lo_off[2], hi_off[2] + 1):
+                for dy in range(lo_off[1], hi_off[1] + 1):
+                    for dx in range(lo_off[0], hi_off[0] + 1):
+                        cc = ci + ti.Vector([dx, dy, dz])
+                        inside = True
+                        for a in ti.static(range(3)):
+                            if ti.static(self.periodic[a]):
+                                cc[a] = (cc[a] + self.nc[a]) % self.nc[a]
+                            elif cc[a] < 0 or cc[a] >= self.nc[a]:
+                                inside = False
+                        if inside:
+                            c = self.cell_index(cc)
+                            for p in range(self.cell_start[c], self.cell_start[c + 1]):
+                                j = self.sorted_ids[p]
+                                if j != i:
+                                    d = self.min_image(x[j] - xi)
+                                    rc = ri + ti.cast(radius[j], ti.f64) + skin
+                                    if d.norm_sqr() < rc * rc:
+                                        if cnt < self.K:
+                                            self.nb_new[i, cnt] = j
+                                        cnt += 1
+            if cnt > self.K:
+                ti.atomic_add(self.overflow_count[None], 1)
+                ti.atomic_min(self.overflow_particle[None], i)
+                cnt = self.K
+            self.count_new[i] = cnt
+        return OVERFLOW if self.overflow_count[None] > 0 else 0

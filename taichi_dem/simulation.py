@@ -1,0 +1,466 @@
+"""Simulation: the host-side API (add walls and particles, run, read state, checkpoint).
+
+Taichi is initialised by the user (``ti.init(arch=..., default_fp=ti.f64)``); a Simulation
+uses whatever arch is active. Device fields are allocated lazily at the first ``run()`` and
+re-allocated (state and contact history carried over) when particles beyond the capacity or
+new walls are added, so several Simulations can live one after another in one process.
+
+Time step: ``critical_dt()`` is the Rayleigh time of the smallest particle,
+π r sqrt(ρ/G) / (0.1631 ν + 0.8766), the usual DEM stability bound. ``dt=None`` uses
+``DEFAULT_DT_FRACTION`` (0.15) of it; an explicit dt above it is refused.
+
+Failure: after every step the integrator reports NaN/inf positions and particles leaving a
+closed side of the box; a neighbour rebuild reports list overflow. The run then stops with a
+:class:`~taichi_dem.errors.SimulationError` that names the step, the particle and what to change,
+and the last good state (a copy taken every ``backup_interval`` steps) is written to
+``failure_dir`` as an ``.npz`` file.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time as _time
+
+import numpy as np
+import taichi as ti
+
+from .contact import ContactModel
+from .domain import Box
+from .engine import LEFT_DOMAIN, NAN, REBUILD, Engine
+from .errors import SimulationError
+from .materials import Material, rayleigh_time
+from .neighbor import OVERFLOW
+
+DEFAULT_DT_FRACTION = 0.15
+DEFAULT_SKIN_FRACTION = 0.2   # skin = 0.2 r_max (0.1 d_max)
+PARTICLE_KEYS = ("position", "velocity", "angular_velocity", "force", "torque", "radius",
+                 "material", "mass")
+
+
+def _as_array(name, value, n, width=None, allow_scalar=False):
+    a = np.asarray(value, dtype=float)
+    if allow_scalar and a.ndim == 0:
+        a = np.full(n, float(a))
+    expected = (n,) if width is None else (n, width)
+    if width is not None and a.shape == (width,) and n == 1:
+        a = a.reshape(1, width)
+    if a.shape != expected:
+        raise ValueError(f"add_particles: {name} must have shape {expected}, got {a.shape}")
+    bad = ~np.isfinite(a)
+    if bad.any():
+        idx = int(np.argwhere(bad)[0][0])
+        raise ValueError(f"add_particles: {name} must be finite (no NaN or inf); particle {idx} has {a[idx]}")
+    return a
+
+
+class Simulation:
+    """A DEM simulation of spheres in a :class:`Box` with analytic walls.
+
+    Parameters: ``domain`` (Box), ``model`` (ContactModel), ``gravity`` (m/s²), ``dt`` (s or
+    None), ``precision`` ("f32" or "f64": velocities, forces and history; positions are always
+    f64), ``capacity`` (particles to preallocate; grown on demand), ``skin`` (Verlet skin, m;
+    None = 0.2 r_max), ``max_neighbors`` (list slots per particle; None = from the size
+    ratio), ``backup_interval`` (steps between last-good-state copies), ``failure_dir``.
+    """
+
+    def __init__(self, domain: Box, model: ContactModel, gravity=(0.0, 0.0, -9.81), dt=None,
+                 precision: str = "f64", capacity: int | None = None, skin: float | None = None,
+                 max_neighbors: int | None = None, backup_interval: int = 2000,
+                 failure_dir: str = "."):
+        if not isinstance(domain, Box):
+            raise ValueError("Simulation: domain must be a taichi_dem.Box")
+        if not isinstance(model, ContactModel):
+            raise ValueError("Simulation: model must be a taichi_dem.ContactModel")
+        if precision not in ("f32", "f64"):
+            raise ValueError(f"Simulation: precision must be 'f32' or 'f64', got {precision!r}")
+        g = np.asarray(gravity, float)
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
+            raise ValueError(f"Simulation: gravity must be 3 finite numbers (m/s²), got {gravity!r}")
+        if dt is not None and not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"Simulation: dt must be None or a finite number > 0 (s), got {dt!r}")
+        if skin is not None and not (math.isfinite(skin) and skin > 0):
+            raise ValueError(f"Simulation: skin must be None or > 0 (m), got {skin!r}")
+        if max_neighbors is not None and not (int(max_neighbors) >= 1):
+            raise ValueError(f"Simulation: max_neighbors must be >= 1, got {max_neighbors!r}")
+        self.domain = domain
+        self.model = model
+        self.gravity = tuple(g)
+        self.precision = precision
+        self.real = ti.f32 if precision == "f32" else ti.f64
+        self._np_real = np.float32 if precision == "f32" else np.float64
+        self._dt_user = dt
+        self._skin_user = skin
+        self._max_neighbors_user = max_neighbors
+        self._capacity_user = capacity
+        self.backup_interval = int(backup_interval)
+        self.failure_dir = failure_dir
+        self.walls: list = []
+        self._wall_t0: list[float] = []
+        self._host = {k: np.zeros((0, 3)) for k in ("position", "velocity", "angular_velocity")}
+        self._host.update(radius=np.zeros(0), material=np.zeros(0, np.int32))
+        self._engine: Engine | None = None
+        self._engine_stale = True
+        self.n_particles = 0
+        self.time = 0.0
+        self.step = 0
+        self._synced = True
+        self._forces_valid = False
+        self._backup = None
+        self.n_rebuilds = 0
+        self.wall_time = 0.0
+
+    # ------------------------------------------------------------------ set-up
+    def add_wall(self, wall):
+        """Add a Plane or Roller; a Roller with ``start_time=None`` starts at the current time."""
+        if not hasattr(wall, "kind") or not hasattr(wall, "packed"):
+            raise ValueError("add_wall: expected a taichi_dem.Plane or taichi_dem.Roller")
+        self.model.material_id(wall.material)  # unknown material -> ValueError
+        for mid in np.unique(self._host["material"]) if self.n_particles else []:
+            self.model.pair(self.model.materials[mid], wall.material)
+        if getattr(wall, "start_time", 0.0) is None:
+            wall.start_time = self.time
+        self.walls.append(wall)
+        self._wall_t0.append(self.time)
+        self._engine_stale = True
+        return wall
+
+    def update_wall(self, wall):
+        """Push changed motion parameters of an added wall to the device (no recompilation)."""
+        k = next(k for k, w in enumerate(self.walls) if w is wall)
+        if self._engine is not None and not self._engine_stale:
+            self._engine.set_wall(k, wall.packed(self._wall_t0[k]), self.model.material_id(wall.material))
+
+    def add_particles(self, position, radius, material: Material, velocity=None,
+                      angular_velocity=None, charge=None):
+        """Add spheres (SI units). Returns the indices of the new particles."""
+        pos = np.asarray(position, dtype=float)
+        if pos.ndim == 1 and pos.shape == (3,):
+            pos = pos.reshape(1, 3)
+        if pos.ndim != 2 or pos.shape[1] != 3:
+            raise ValueError(f"add_particles: position must have shape (N, 3), got {pos.shape}")
+        n = pos.shape[0]
+        pos = _as_array("position", pos, n, 3)
+        rad = _as_array("radius", radius, n, allow_scalar=True)
+        if (rad <= 0).any():
+            i = int(np.argmax(rad <= 0))
+            raise ValueError(f"add_particles: radius must be > 0 (m); particle {i} has {rad[i]!r}")
+        vel = _as_array("velocity", np.zeros((n, 3)) if velocity is None else velocity, n, 3)
+        omg = _as_array("angular_velocity", np.zeros((n, 3)) if angular_velocity is None
+                        else angular_velocity, n, 3)
+        if charge is not None and np.any(np.asarray(charge, float) != 0):
+            raise ValueError("add_particles: charge is not supported yet by this engine build")
+        mid = self.model.material_id(material)
+        known = set(int(m) for m in np.unique(self._host["material"])) | {mid}
+        for other in known:
+            self.model.pair(material, self.model.materials[other])
+        for wall in self.walls:
+            self.model.pair(material, wall.material)
+        lo, hi = np.array(self.domain.lo), np.array(self.domain.hi)
+        outside = np.any((pos < lo) | (pos > hi), axis=1)
+        if outside.any():
+            i = int(np.argmax(outside))
+            raise ValueError(f"add_particles: position of particle {i} {pos[i].tolist()} is outside "
+                             f"the domain lo={list(lo)}, hi={list(hi)}")
+        if self._dt_user is not None:
+            limit = min(self._critical_dt_of(rad, material), self.critical_dt() if self.n_particles else math.inf)
+            if self._dt_user > limit:
+                raise ValueError(f"Simulation: dt = {self._dt_user:.4g} s exceeds the stability limit "
+                                 f"{limit:.4g} s (Rayleigh time of the smallest particle); use dt <= {limit:.4g}")
+        if self._engine is not None:
+            self._pull_state()
+        h = self._host
+        h["position"] = np.vstack([h["position"], pos])
+        h["velocity"] = np.vstack([h["velocity"], vel])
+        h["angular_velocity"] = np.vstack([h["angular_velocity"], omg])
+        h["radius"] = np.concatenate([h["radius"], rad])
+        h["material"] = np.concatenate([h["material"], np.full(n, mid, np.int32)])
+        first = self.n_particles
+        self.n_particles += n
+        self._engine_stale = True
+        self._forces_valid = False
+        return np.arange(first, first + n)
+
+    # ------------------------------------------------------------------ time step
+    def _critical_dt_of(self, radius, material):
+        return rayleigh_time(material, float(np.min(radius)))
+
+    def critical_dt(self) -> float:
+        """Rayleigh time (s) of the smallest particle of each material, the minimum over materials."""
+        if self.n_particles == 0:
+            raise ValueError("critical_dt: no particles yet")
+        h = self._host
+        return min(self._critical_dt_of(h["radius"][h["material"] == m], self.model.materials[m])
+                   for m in np.unique(h["material"]))
+
+    @property
+    def dt(self) -> float | None:
+        if self._dt_user is not None:
+            return float(self._dt_user)
+        return DEFAULT_DT_FRACTION * self.critical_dt() if self.n_particles else None
+
+    # ------------------------------------------------------------------ device state
+    def _sizes(self):
+        r_max = float(self._host["radius"].max())
+        r_min = float(self._host["radius"].min())
+        skin = self._skin_user if self._skin_user is not None else DEFAULT_SKIN_FRACTION * r_max
+        cell = 2.0 * r_max + skin
+        if self._max_neighbors_user is not None:
+            k = int(self._max_neighbors_user)
+        else:  # centres within r_min + r_max + skin of a small particle, at close packing
+            reach = r_min + 2.0 * r_max + skin
+            k = int(math.ceil(0.74 * (reach**3 - r_min**3) / r_max**3 * max(1.0, r_max / r_min) ** 0)) + 8
+            k = min(max(k, 16), 256)
+        return skin, cell, k
+
+    def _build_engine(self):
+        skin, cell, k = self._sizes()
+        for a in range(3):
+            if self.domain.periodic[a] and self.domain.size[a] < 2.0 * cell:
+                raise ValueError(f"Box: periodic length along axis {a} ({self.domain.size[a]:.4g} m) must be "
+                                 f">= 2 x the search range {cell:.4g} m (2 r_max + skin)")
+        old = None
+        if self._engine is not None and self._forces_valid:
+            old = self.checkpoint()
+        cap = max(self.n_particles, self._capacity_user or 0)
+        if self._engine is not None and cap > self._engine.capacity:
+            cap = max(cap, int(1.5 * self._engine.capacity))
+        packed = [w.packed(t0) for w, t0 in zip(self.walls, self._wall_t0)]
+        self._engine = Engine(cap, len(self.model.materials), self.model.pair_table(), self.model,
+                              self.domain, self.walls, packed, self.real, self.gravity, skin, k, cell)
+        self._engine_stale = False
+        self._push_state()
+        if old is not None:
+            self._restore_history(old)
+        self._forces_valid = False
+
+    def _push_state(self):
+        e, h, n = self._engine, self._host, self.n_particles
+        cap = e.capacity
+        rdt = self._np_real
+
+        def pad(a, width=None):
+            out = np.zeros((cap,) if width is None else (cap, width), dtype=a.dtype)
+            out[:n] = a
+            return out
+
+        rho = np.array([m.density for m in self.model.materials])[h["material"]]
+        r = h["radius"]
+        mass = rho * 4.0 / 3.0 * np.pi * r**3
+        inv_inertia = 1.0 / (0.4 * mass * r**2)
+        e.x.from_numpy(pad(h["position"], 3))
+        e.x_ref.from_numpy(pad(h["position"], 3))
+        e.v.from_numpy(pad(h["velocity"], 3).astype(rdt))
+        e.vp.from_numpy(pad(h["velocity"], 3).astype(rdt))
+        e.w.from_numpy(pad(h["angular_velocity"], 3).astype(rdt))
+        e.radius.from_numpy(pad(r).astype(rdt))
+        e.mass.from_numpy(pad(mass).astype(rdt) + (np.arange(cap) >= n))  # padding: mass 1
+        e.inv_inertia.from_numpy(pad(inv_inertia).astype(rdt))
+        e.mat.from_numpy(pad(h["material"]))
+        self._host_forces = None
+
+    def _pull_state(self):
+        e, n = self._engine, self.n_particles
+        if n == 0 or self._engine_stale:
+            return
+        self._host["position"] = e.x.to_numpy()[:n]
+        self._host["velocity"] = e.v.to_numpy()[:n].astype(float)
+        self._host["angular_velocity"] = e.w.to_numpy()[:n].astype(float)
+
+    # ------------------------------------------------------------------ run
+    def _ensure_ready(self):
+        if self.n_particles == 0:
+            raise ValueError("run: no particles; call add_particles first")
+        if self._engine is None or self._engine_stale:
+            self._build_engine()
+        if not self._forces_valid:
+            self._rebuild(self.step)
+            self._engine.compute_forces(self.n_particles, self.time, self.dt, 0.0)
+            self._forces_valid = True
+            self._synced = True
+            self._take_backup()
+
+    def _rebuild(self, step):
+        code = self._engine.rebuild(self.n_particles)
+        self.n_rebuilds += 1
+        if code & OVERFLOW:
+            self._fail(step, OVERFLOW)
+
+    def run(self, steps: int | None = None, time: float | None = None, callback=None,
+            callback_interval: int = 0):
+        """Advance ``steps`` steps, or until ``time`` more seconds have been simulated.
+
+        ``callback(sim)`` is called every ``callback_interval`` steps (with synchronised
+        velocities) and may return True to stop early."""
+        if (steps is None) == (time is None):
+            raise ValueError("run: give exactly one of steps= or time=")
+        dt = self.dt
+        if time is not None:
+            if not (math.isfinite(time) and time >= 0):
+                raise ValueError(f"run: time must be a finite number >= 0 (s), got {time!r}")
+            steps = int(round(time / dt))
+        steps = int(steps)
+        if steps < 0:
+            raise ValueError(f"run: steps must be >= 0, got {steps}")
+        self._ensure_ready()
+        e, n = self._engine, self.n_particles
+        t_wall = _time.perf_counter()
+        try:
+            for s in range(steps):
+                kick = 0.5 * dt if self._synced else dt
+                self._synced = False
+                code = e.integrate(n, kick, dt)
+                self.step += 1
+                self.time += dt
+                if code:
+                    if code & (NAN | LEFT_DOMAIN):
+                        self._fail(self.step, code)
+                    if code & REBUILD:
+                        self._rebuild(self.step)
+                e.compute_forces(n, self.time, dt, dt)
+                if self.backup_interval and self.step % self.backup_interval == 0:
+                    self._take_backup()
+                if callback is not None and callback_interval and (s + 1) % callback_interval == 0:
+                    self._sync()
+                    if callback(self):
+                        break
+        finally:
+            self._sync()
+            self.wall_time += _time.perf_counter() - t_wall
+        return self
+
+    def _sync(self):
+        if not self._synced:
+            self._engine.sync(self.n_particles, 0.5 * self.dt)
+            self._synced = True
+
+    # ------------------------------------------------------------------ failure
+    def _take_backup(self):
+        e, n = self._engine, self.n_particles
+        self._backup = dict(step=self.step, time=self.time, position=e.x.to_numpy()[:n],
+                            velocity=e.v.to_numpy()[:n], angular_velocity=e.w.to_numpy()[:n],
+                            radius=e.radius.to_numpy()[:n], material=e.mat.to_numpy()[:n],
+                            synced=self._synced)
+
+    def _fail(self, step, code):
+        e = self._engine
+        if code & OVERFLOW:
+            i = int(e.nl.overflow_particle[None])
+            count = int(e.nl.overflow_count[None])
+            what = (f"neighbour-list overflow: particle {i} (and {count - 1} others) has more than "
+                    f"{e.K} neighbours within r_i + r_j + skin; raise Simulation(max_neighbors=...) "
+                    f"above {e.K} or reduce the skin (now {e.skin:.3g} m)")
+        else:
+            i = int(e.bad_particle[None])
+            x = e.x[i].to_numpy() if 0 <= i < self.n_particles else None
+            if code & NAN:
+                what = (f"particle {i} has a non-finite position {x}; the time step "
+                        f"({self.dt:.3g} s) is likely too large for the contact stiffness, or "
+                        "particles were inserted with large overlaps: reduce dt")
+            else:
+                what = (f"particle {i} left the domain through a closed side at {x.tolist()} "
+                        f"(box lo={list(self.domain.lo)}, hi={list(self.domain.hi)}); enlarge the box, "
+                        "add a wall, or reduce dt if it was ejected by an overlap")
+        dump = None
+        if self._backup is not None:
+            os.makedirs(self.failure_dir, exist_ok=True)
+            dump = os.path.join(self.failure_dir, f"last_good_step{self._backup['step']}.npz")
+            np.savez(dump, **{k: np.asarray(v) for k, v in self._backup.items()})
+        where = f" Last good state (step {self._backup['step']}) written to {dump}." if dump else ""
+        self._forces_valid = False
+        raise SimulationError(f"step {step}: {what}.{where}", step=step, particle=i, dump=dump)
+
+    # ------------------------------------------------------------------ output
+    def state(self) -> dict:
+        """Numpy copies (SI): position, velocity, angular_velocity, force (interaction force of
+        the last step, gravity excluded), torque, radius, material, mass."""
+        n = self.n_particles
+        if self._engine is None or self._engine_stale:
+            h = self._host
+            z = np.zeros((n, 3))
+            rho = np.array([m.density for m in self.model.materials])[h["material"]] if n else np.zeros(0)
+            return dict(position=h["position"].copy(), velocity=h["velocity"].copy(),
+                        angular_velocity=h["angular_velocity"].copy(), force=z, torque=z.copy(),
+                        radius=h["radius"].copy(), material=h["material"].copy(),
+                        mass=rho * 4 / 3 * np.pi * h["radius"] ** 3)
+        e = self._engine
+        return dict(position=e.x.to_numpy()[:n], velocity=e.v.to_numpy()[:n].astype(float),
+                    angular_velocity=e.w.to_numpy()[:n].astype(float),
+                    force=e.f.to_numpy()[:n].astype(float), torque=e.t.to_numpy()[:n].astype(float),
+                    radius=e.radius.to_numpy()[:n].astype(float), material=e.mat.to_numpy()[:n],
+                    mass=e.mass.to_numpy()[:n].astype(float))
+
+    def contacts(self) -> int:
+        """Number of particle-particle contacts (pairs with overlap > 0)."""
+        s = self.state()
+        from scipy.spatial import cKDTree
+
+        box = np.array(self.domain.size)
+        pos = s["position"] - np.array(self.domain.lo)
+        per = np.array(self.domain.periodic)
+        if per.any():
+            pos = np.where(per, np.mod(pos, box), pos)
+            tree = cKDTree(pos, boxsize=np.where(per, box, 1e300))
+        else:
+            tree = cKDTree(pos)
+        pairs = tree.query_pairs(2 * s["radius"].max(), output_type="ndarray")
+        if len(pairs) == 0:
+            return 0
+        d = pos[pairs[:, 1]] - pos[pairs[:, 0]]
+        d = np.where(per, d - box * np.round(d / box), d)
+        return int(np.sum(np.linalg.norm(d, axis=1) < s["radius"][pairs[:, 0]] + s["radius"][pairs[:, 1]]))
+
+    # ------------------------------------------------------------------ checkpoints
+    def checkpoint(self) -> dict:
+        """Everything needed to continue bit for bit: particles, contact history, time, step."""
+        self._ensure_ready() if self._engine is None else None
+        e, n = self._engine, self.n_particles
+        ck = dict(self.state(), step=self.step, time=self.time, K=e.K,
+                  nb=e.nl.nb.to_numpy()[:n], nb_count=e.nl.count.to_numpy()[:n],
+                  x_ref=e.x_ref.to_numpy()[:n], xi=e.xi.to_numpy()[:n], xi_w=e.xi_w.to_numpy()[:n],
+                  force_raw=e.f.to_numpy()[:n], torque_raw=e.t.to_numpy()[:n],
+                  velocity_raw=e.v.to_numpy()[:n], velocity_pred=e.vp.to_numpy()[:n], omega_raw=e.w.to_numpy()[:n])
+        if hasattr(e, "mr"):
+            ck.update(mr=e.mr.to_numpy()[:n], mr_w=e.mr_w.to_numpy()[:n])
+        return ck
+
+    def _restore_history(self, ck):
+        e = self._engine
+        n = len(ck["nb_count"])
+        cap, k_new = e.capacity, e.K
+        k_old = ck["nb"].shape[1]
+        if k_old > k_new:
+            raise ValueError(f"restore: checkpoint has {k_old} neighbour slots, engine {k_new}")
+
+        def put(field, arr, shape_tail):
+            out = np.zeros((cap,) + shape_tail, dtype=field.to_numpy().dtype)
+            sl = (slice(0, n),) + tuple(slice(0, s) for s in arr.shape[1:])
+            out[sl] = arr
+            field.from_numpy(out)
+
+        put(e.nl.nb, ck["nb"], (k_new,))
+        put(e.nl.count, ck["nb_count"], ())
+        put(e.x_ref, ck["x_ref"], (3,))
+        put(e.xi, ck["xi"], (k_new, 3))
+        nw = e.xi_w.shape[1]
+        put(e.xi_w, ck["xi_w"][:, :nw], (nw, 3))
+        if hasattr(e, "mr") and "mr" in ck:
+            put(e.mr, ck["mr"], (k_new, 3))
+            put(e.mr_w, ck["mr_w"][:, :nw], (nw, 3))
+        put(e.f, ck["force_raw"], (3,))
+        put(e.t, ck["torque_raw"], (3,))
+        put(e.v, ck["velocity_raw"], (3,))
+        put(e.vp, ck["velocity_pred"], (3,))
+        put(e.w, ck["omega_raw"], (3,))
+        self._forces_valid = True
+        self._synced = True
+
+    def restore(self, ck: dict):
+        """Load a :meth:`checkpoint` into this Simulation (same particles, walls and model)."""
+        n = len(ck["radius"])
+        if n != self.n_particles:
+            raise ValueError(f"restore: checkpoint has {n} particles, simulation {self.n_particles}")
+        self._host.update(position=np.asarray(ck["position"]), velocity=np.asarray(ck["velocity"]),
+                          angular_velocity=np.asarray(ck["angular_velocity"]))
+        self.step, self.time = int(ck["step"]), float(ck["time"])
+        self._build_engine()
+        self._restore_history(ck)
