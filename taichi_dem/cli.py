@@ -20,8 +20,7 @@ _COMMANDS = [
 ]
 
 
-class UsageError(ValueError):
-    """Bad flag or config value: reported in one line, exit status 2."""
+from taichi_dem.errors import UsageError  # noqa: E402  (one class however this module is run)
 
 
 def build_parser() -> argparse.ArgumentParser:

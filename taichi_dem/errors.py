@@ -13,3 +13,7 @@ class SimulationError(RuntimeError):
         self.step = step
         self.particle = particle
         self.dump = dump
+
+
+class UsageError(ValueError):
+    """Bad command-line flag or config value: reported in one line, exit status 2."""
