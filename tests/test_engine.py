@@ -1,0 +1,201 @@
+"""Engine invariants: conservation, neighbour search, determinism, input validation, failures."""
+import math
+
+import numpy as np
+import pytest
+
+import taichi_dem as td
+from taichi_dem.errors import SimulationError
+from helpers import model_for, settle_overlap
+
+R = 25e-6
+
+
+def dense_cloud(powder, steel, precision, n=400, seed=1, rolling="constant_torque"):
+    """Fully periodic, overlapping cloud with random velocities and spins, no gravity."""
+    rng = np.random.default_rng(seed)
+    L = 2 * R * (n / 0.5) ** (1 / 3)  # solid fraction ~ 0.5 of monodisperse spheres of r = R
+    model = model_for(powder, steel, rolling=rolling)
+    sim = td.Simulation(domain=td.Box(lo=(0, 0, 0), hi=(L, L, L), periodic=(True, True, True)),
+                        model=model, gravity=(0, 0, 0), precision=precision, backup_interval=0)
+    sim.add_particles(position=rng.uniform(0, L, (n, 3)), radius=rng.uniform(0.8, 1.2, n) * R,
+                      material=powder, velocity=rng.normal(0, 0.05, (n, 3)),
+                      angular_velocity=rng.normal(0, 500, (n, 3)))
+    return sim
+
+
+@pytest.mark.parametrize("precision,tol", [("f64", 1e-13), ("f32", 1e-5)])
+def test_momentum_conserved_in_dense_periodic_cloud(table1, precision, tol):
+    powder, steel = table1
+    sim = dense_cloud(powder, steel, precision)
+    s0 = sim.state()
+    p0 = (s0["mass"][:, None] * s0["velocity"]).sum(0)
+    scale = (s0["mass"][:, None] * np.abs(s0["velocity"])).sum(0)
+    sim.run(steps=400)
+    s1 = sim.state()
+    assert sim.contacts() > 100  # the cloud really is dense
+    p1 = (s1["mass"][:, None] * s1["velocity"]).sum(0)
+    assert np.all(np.abs(p1 - p0) <= tol * scale)
+    # pair forces cancel: the interaction forces sum to zero
+    f = s1["force"]
+    assert np.abs(f.sum(0)).max() <= tol * np.abs(f).sum(0).max()
+
+
+def test_neighbour_list_matches_brute_force(table1):
+    powder, steel = table1
+    sim = dense_cloud(powder, steel, "f64", n=300, seed=3)
+    sim.run(steps=1)
+    e = sim._engine
+    n = sim.n_particles
+    pos = e.x.to_numpy()[:n]
+    rad = e.radius.to_numpy()[:n]
+    L = np.array(sim.domain.size)
+    cnt = e.nl.count.to_numpy()[:n]
+    nb = e.nl.nb.to_numpy()[:n]
+    ref_x = e.x_ref.to_numpy()[:n]  # the list was built at these positions
+    d = ref_x[None, :, :] - ref_x[:, None, :]
+    d -= L * np.round(d / L)
+    dist = np.linalg.norm(d, axis=2)
+    want = dist < rad[:, None] + rad[None, :] + e.skin
+    np.fill_diagonal(want, False)
+    for i in range(n):
+        got = set(nb[i, :cnt[i]].tolist())
+        assert got == set(np.flatnonzero(want[i]).tolist()), f"particle {i}"
+
+
+def test_fixed_seed_run_is_bit_reproducible(table1):
+    powder, steel = table1
+    a = dense_cloud(powder, steel, "f64", seed=5)
+    b = dense_cloud(powder, steel, "f64", seed=5)
+    a.run(steps=300)
+    b.run(steps=300)
+    sa, sb = a.state(), b.state()
+    assert np.array_equal(sa["position"], sb["position"])
+    assert np.array_equal(sa["angular_velocity"], sb["angular_velocity"])
+
+
+def test_run_in_pieces_equals_run_at_once_after_restore(table1):
+    powder, steel = table1
+    a = dense_cloud(powder, steel, "f64", seed=7)
+    a.run(steps=200)
+    ck = a.checkpoint()
+    a.run(steps=200)
+    b = dense_cloud(powder, steel, "f64", seed=7)
+    b.restore(ck)
+    b.run(steps=200)
+    assert np.array_equal(a.state()["position"], b.state()["position"])
+
+
+@pytest.mark.parametrize("rolling", ["constant_torque", "epsd"])
+def test_rolling_stop_distance_and_no_creep(table1, rolling):
+    """A sphere rolling on the floor stops after 7 v0² / (10 μ_r g) and then stays put."""
+    powder, steel = table1
+    mu_r, g, v0 = 0.15, 9.81, 0.004
+    model = model_for(powder, steel, rolling=rolling)
+    from taichi_dem.materials import effective_moduli
+
+    m = powder.density * 4 / 3 * math.pi * R**3
+    e_star, _ = effective_moduli(powder, steel)
+    z0 = R - settle_overlap(e_star, R, m)
+    sim = td.Simulation(domain=td.Box(lo=(-1e-3, -4 * R, 0), hi=(1e-3, 4 * R, 4 * R)),
+                        model=model, gravity=(0, 0, -g), backup_interval=0, max_neighbors=4)
+    sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
+    sim.add_particles(position=[[0, 0, z0]], radius=R, material=powder, velocity=[[v0, 0, 0]],
+                      angular_velocity=[[0, v0 / R, 0]])
+    t_stop = v0 / (5 / 7 * mu_r * g)
+    sim.run(time=1.3 * t_stop)
+    x_stop = sim.state()["position"][0, 0]
+    expected = 7 * v0**2 / (10 * mu_r * g)
+    assert x_stop == pytest.approx(expected, rel=0.03)
+    sim.run(time=0.3 * t_stop)
+    s = sim.state()
+    assert abs(s["position"][0, 0] - x_stop) < 1e-3 * expected  # no creep
+    assert abs(s["velocity"][0, 0]) < 1e-4 * v0
+
+
+def test_bad_input_is_refused_with_the_field_named(table1):
+    powder, steel = table1
+    model = model_for(powder, steel)
+    box = td.Box(lo=(0, 0, 0), hi=(1e-3, 1e-3, 1e-3))
+    sim = td.Simulation(domain=box, model=model)
+    with pytest.raises(ValueError, match="radius"):
+        sim.add_particles(position=[[5e-4] * 3], radius=-1e-6, material=powder)
+    with pytest.raises(ValueError, match="radius"):
+        sim.add_particles(position=[[5e-4] * 3], radius=float("nan"), material=powder)
+    with pytest.raises(ValueError, match="position"):
+        sim.add_particles(position=[[5e-4, float("inf"), 5e-4]], radius=R, material=powder)
+    with pytest.raises(ValueError, match="velocity"):
+        sim.add_particles(position=[[5e-4] * 3], radius=R, material=powder, velocity=[[0, float("nan"), 0]])
+    with pytest.raises(ValueError, match="outside the domain"):
+        sim.add_particles(position=[[2e-3, 5e-4, 5e-4]], radius=R, material=powder)
+    other = td.Material("glass", density=2500.0, shear_modulus=30e9, poisson=0.2)
+    with pytest.raises(ValueError, match="unknown material"):
+        sim.add_particles(position=[[5e-4] * 3], radius=R, material=other)
+    m2 = td.ContactModel()
+    m2.set_pair(powder, steel, restitution=0.5, friction=0.5)
+    sim2 = td.Simulation(domain=box, model=m2)
+    with pytest.raises(ValueError, match="no contact parameters.*PA3200.*PA3200"):
+        sim2.add_particles(position=[[5e-4] * 3], radius=R, material=powder)
+    with pytest.raises(ValueError, match="restitution must be in \\(0, 1\\]"):
+        td.ContactModel().set_pair(powder, powder, restitution=1.5, friction=0.3)
+    with pytest.raises(ValueError, match="restitution"):
+        td.ContactModel().set_pair(powder, powder, restitution=0.0, friction=0.3)
+    with pytest.raises(ValueError, match="friction"):
+        td.ContactModel().set_pair(powder, powder, restitution=0.5, friction=-0.1)
+    with pytest.raises(ValueError, match="rolling must be one of"):
+        td.ContactModel(rolling="sticky")
+    with pytest.raises(ValueError, match="precision"):
+        td.Simulation(domain=box, model=model, precision="f16")
+
+
+def test_dt_above_stability_limit_is_refused(table1):
+    powder, steel = table1
+    model = model_for(powder, steel)
+    box = td.Box(lo=(0, 0, 0), hi=(1e-3, 1e-3, 1e-3))
+    probe = td.Simulation(domain=box, model=model)
+    probe.add_particles(position=[[5e-4] * 3], radius=R, material=powder)
+    limit = probe.critical_dt()
+    assert probe.dt == pytest.approx(0.15 * limit)
+    sim = td.Simulation(domain=box, model=model, dt=1.01 * limit)
+    with pytest.raises(ValueError, match="dt = .* exceeds the stability limit"):
+        sim.add_particles(position=[[5e-4] * 3], radius=R, material=powder)
+
+
+def test_blow_up_stops_with_step_particle_and_dump(table1, tmp_path):
+    """Two spheres inserted almost on top of each other are ejected: the run stops cleanly."""
+    powder, steel = table1
+    model = model_for(powder, steel)
+    box = td.Box(lo=(0, 0, 0), hi=(6 * R, 6 * R, 6 * R))
+    sim = td.Simulation(domain=box, model=model, gravity=(0, 0, 0), failure_dir=str(tmp_path),
+                        backup_interval=1)
+    sim.add_particles(position=[[3 * R, 3 * R, 3 * R], [3 * R, 3 * R, 3.2 * R]], radius=R,
+                      material=powder)
+    with pytest.raises(SimulationError, match=r"step \d+: particle [01] left the domain") as exc:
+        sim.run(steps=2000)
+    assert exc.value.particle in (0, 1) and exc.value.step > 0
+    last = np.load(exc.value.dump)
+    assert last["position"].shape == (2, 3) and np.all(np.isfinite(last["position"]))
+
+
+def test_neighbour_overflow_is_reported(table1):
+    powder, steel = table1
+    sim = dense_cloud(powder, steel, "f64")
+    sim._max_neighbors_user = 2
+    with pytest.raises(SimulationError, match="neighbour-list overflow.*max_neighbors"):
+        sim.run(steps=1)
+
+
+def test_add_particles_after_run_grows_capacity(table1):
+    powder, steel = table1
+    model = model_for(powder, steel)
+    box = td.Box(lo=(0, 0, 0), hi=(1e-3, 1e-3, 1e-3), periodic=(True, True, False))
+    sim = td.Simulation(domain=box, model=model, capacity=2)
+    sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
+    sim.add_particles(position=[[2e-4, 2e-4, 1e-4]], radius=R, material=powder)
+    sim.run(steps=10)
+    sim.add_particles(position=[[6e-4, 6e-4, 1e-4], [4e-4, 4e-4, 1e-4], [8e-4, 8e-4, 1e-4]],
+                      radius=R, material=powder)
+    sim.run(steps=10)
+    s = sim.state()
+    assert s["position"].shape == (4, 3)
+    assert np.all(s["velocity"][:, 2] < 0)  # all fall under gravity
