@@ -1,0 +1,249 @@
+"""The roller-spreading scene: one pass of a counter-rotating roller over a powder supply.
+
+Geometry (x along the pass, y along the roller axis, z up; SI inside, config in the paper's units):
+
+    x = 0 ....... roller axis at start (x_c0) ... supply heap [x_h0, x_h0 + L_s] ... formation
+    zone [x_f0, x_f0 + L_f] ... free space for the surplus ... end wall
+
+* platform: a steel plane z = 0; end walls x = 0 and x = x_hi keep the powder in the box;
+* periodic along y with width ``width_mm`` (default 4 × D50);
+* the supply heap is random loose packing thrown down and settled (``settle_steps``) well ahead
+  of the roller; when the pass starts, the roller is placed where its front surface just
+  clears the settled heap (the wedge between a large roller and the platform is long: at
+  height H its front is sqrt(2R(H - gap)) ahead of its lowest line);
+* the pass ends when the roller's lowest line has crossed the formation zone plus a margin;
+* the layer is measured in the formation zone up to the gap height with
+  :func:`taichi_dem.metrics.bed_quality`.
+
+The paper does not state its layer thickness: the default gap is 200 µm (at least twice the
+largest CCD D50), and every report says so. Settled supplies are cached (keyed by a hash of
+the inputs that determine them, seed included) under ``cache_dir``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# key: (allowed range lo, hi, unit shown to users)
+RANGES = {
+    "vs_mm_s": (1.0, 1000.0, "mm/s"),
+    "ratio": (0.0, 5.0, ""),
+    "roller_diameter_mm": (1.0, 100.0, "mm"),
+    "d50_um": (10.0, 200.0, "µm"),
+    "psd_spread": (0.0, 0.3, "(std/D50)"),
+    "gap_um": (20.0, 2000.0, "µm"),
+    "length_mm": (0.2, 50.0, "mm"),
+    "width_mm": (0.05, 10.0, "mm"),
+    "supply_length_mm": (0.2, 50.0, "mm"),
+    "heap_height_um": (20.0, 5000.0, "µm"),
+    "dt_fraction": (0.01, 1.0, "of the Rayleigh time"),
+    "settle_steps": (0, 10**8, "steps"),
+    "frames": (0, 10000, ""),
+    "checkpoint_interval": (0, 10**9, "steps"),
+}
+
+
+@dataclass(frozen=True)
+class SpreadConfig:
+    """Every parameter of a spreading case (paper units where the paper uses them)."""
+
+    vs_mm_s: float = 100.0            # roller translational velocity V_s
+    ratio: float = 0.5                # V_r / V_s
+    roller_diameter_mm: float = 40.0
+    d50_um: float = 50.0
+    psd: str = "normal"               # "normal" | "lognormal" | path to a PSD CSV
+    psd_spread: float = 0.1           # std/D50 (normal) or ln-sigma (lognormal)
+    gap_um: float = 200.0             # layer thickness: not stated in the paper, our default
+    length_mm: float = 1.2            # formation (measurement) zone length
+    width_mm: float | None = None     # periodic width; None = 4 × D50
+    supply_length_mm: float = 1.2
+    heap_height_um: float = 420.0
+    counter_rotating: bool = True
+    seed: int = 0
+    precision: str = "f64"
+    arch: str = "cpu"
+    dt_fraction: float = 0.15
+    settle_steps: int = 30000
+    frames: int = 20
+    checkpoint_interval: int = 100000
+    cache_dir: str = "runs/.supply_cache"
+
+    def validate(self) -> "SpreadConfig":
+        for key, (lo, hi, unit) in RANGES.items():
+            v = getattr(self, key)
+            if v is None:
+                continue
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or not lo <= v <= hi:
+                raise ValueError(f"{key} must be in [{lo:g}, {hi:g}] {unit}, got {v!r}")
+        if self.precision not in ("f32", "f64"):
+            raise ValueError(f"precision must be 'f32' or 'f64', got {self.precision!r}")
+        if self.arch not in ("cpu", "gpu"):
+            raise ValueError(f"arch must be 'cpu' or 'gpu', got {self.arch!r}")
+        if self.gap_um < 1.5 * self.d50_um:
+            raise ValueError(f"gap_um must be >= 1.5 x d50_um = {1.5 * self.d50_um:g} µm, got {self.gap_um:g}")
+        if self.heap_height_um <= self.gap_um:
+            raise ValueError(f"heap_height_um must be > gap_um ({self.gap_um:g} µm), got {self.heap_height_um:g}")
+        if self.psd not in ("normal", "lognormal") and not os.path.exists(self.psd):
+            raise ValueError(f"psd must be 'normal', 'lognormal' or an existing CSV file, got {self.psd!r}")
+        return self
+
+    @property
+    def width(self) -> float:
+        return (self.width_mm * 1e-3) if self.width_mm is not None else 4.0 * self.d50_um * 1e-6
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["width_mm"] = self.width * 1e3
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SpreadConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown config key(s) {unknown}; valid keys: {sorted(names)}")
+        return cls(**d).validate()
+
+
+def table1_materials(model_kw=None):
+    """Table 1 powder (PA3200) and steel with their pair parameters (no cohesion)."""
+    import taichi_dem as td
+
+    powder = td.Material("PA3200", density=1000.0, shear_modulus=61e6, poisson=0.35)
+    steel = td.Material("steel", density=7800.0, shear_modulus=80e9, poisson=0.30)
+    model = td.ContactModel(rolling="constant_torque", **(model_kw or {}))
+    model.set_pair(powder, powder, restitution=0.11, friction=0.48, rolling_friction=0.24)
+    model.set_pair(powder, steel, restitution=0.52, friction=0.51, rolling_friction=0.15)
+    return powder, steel, model
+
+
+@dataclass
+class Layout:
+    """Resolved lengths (m) of the scene."""
+
+    R: float
+    gap: float
+    width: float
+    x_c0: float
+    x_h0: float
+    x_f0: float
+    x_f1: float
+    x_end: float
+    x_hi: float
+    z_hi: float
+    heap_h: float
+
+    @classmethod
+    def of(cls, c: SpreadConfig) -> "Layout":
+        R = 0.5 * c.roller_diameter_mm * 1e-3
+        gap, H = c.gap_um * 1e-6, c.heap_height_um * 1e-6
+        h_ins = H * 0.58 / 0.25                    # loose insertion height (see build)
+        reach = math.sqrt(max(R * R - (R + gap - min(h_ins, R + gap)) ** 2, 0.0))
+        x_h0 = 0.3e-3
+        x_c0 = x_h0 - reach - 0.05e-3               # parked clear of the heap while it settles
+        x_f0 = x_h0 + c.supply_length_mm * 1e-3
+        x_f1 = x_f0 + c.length_mm * 1e-3
+        x_end = x_f1 + 0.1e-3                         # roller lowest line when the pass stops
+        x_hi = x_end + reach + 0.5e-3
+        z_hi = max(4.0 * H, H + 1e-3)
+        return cls(R, gap, c.width, x_c0, x_h0, x_f0, x_f1, x_end, x_hi, z_hi, H)
+
+
+def _size_distribution(c: SpreadConfig):
+    from ..insertion import SizeDistribution
+
+    d50 = c.d50_um * 1e-6
+    if c.psd == "normal":
+        return SizeDistribution.normal(d50, c.psd_spread * d50, d_min=d50 * (1 - 2 * c.psd_spread),
+                                       d_max=d50 * (1 + 2 * c.psd_spread))  # truncated at ±2σ
+    if c.psd == "lognormal":
+        return SizeDistribution.lognormal(d50, c.psd_spread)
+    return SizeDistribution.from_csv(c.psd)
+
+
+def build(c: SpreadConfig, failure_dir="."):
+    """Create the Simulation with walls and the (unsettled) supply heap. Returns (sim, roller, layout)."""
+    import taichi_dem as td
+    from ..insertion import random_packing
+
+    lay = Layout.of(c)
+    powder, steel, model = table1_materials()
+    rng = np.random.default_rng(c.seed)
+    psd = _size_distribution(c)
+    loose = 0.22  # well below random insertion's jamming (~0.3 in a thin box)
+    h_ins = lay.heap_h * 0.58 / loose
+    box_vol = c.supply_length_mm * 1e-3 * lay.width * h_ins
+    mean_vol = math.pi / 6.0 * psd.moment(3)
+    n = max(10, int(loose * box_vol / mean_vol))
+    diam = psd.sample(n, rng)
+    pos, rad = random_packing((lay.x_h0, 0.0, 0.0), (lay.x_f0, lay.width, h_ins), 0.5 * diam, rng,
+                              periodic=(False, True, False), allow_fewer=True)
+    # drop spheres that would start inside (or touching) the roller: its lower surface at x is
+    # z_s(x) = gap + R - sqrt(R^2 - (x - x_c0)^2)
+    dx = np.minimum(np.abs(pos[:, 0] - lay.x_c0), lay.R)
+    z_surf = lay.gap + lay.R - np.sqrt(lay.R**2 - dx**2)
+    keep = pos[:, 2] + rad < z_surf - 0.1 * rad
+    pos, rad = pos[keep], rad[keep]
+    vel = np.zeros_like(pos)
+    vel[:, 2] = -0.3  # thrown down: the loose heap collapses in ~1 ms
+    dom = td.Box(lo=(0.0, 0.0, 0.0), hi=(lay.x_hi, lay.width, lay.z_hi), periodic=(False, True, False))
+    sim = td.Simulation(domain=dom, model=model, gravity=(0.0, 0.0, -9.81), precision=c.precision,
+                        failure_dir=failure_dir)
+    sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
+    sim.add_wall(td.Plane(point=(0, 0, 0), normal=(1, 0, 0), material=steel))
+    sim.add_wall(td.Plane(point=(lay.x_hi, 0, 0), normal=(-1, 0, 0), material=steel))
+    roller = td.Roller(radius=lay.R, gap=lay.gap, start_x=lay.x_c0, translational_velocity=0.0,
+                       surface_velocity_ratio=0.0, material=steel, counter_rotating=c.counter_rotating,
+                       start_time=0.0)
+    sim.add_wall(roller)
+    sim.add_particles(position=pos, radius=rad, material=powder, velocity=vel)
+    if c.dt_fraction != 0.15:
+        sim._dt_user = c.dt_fraction * sim.critical_dt()
+    return sim, roller, lay
+
+
+def supply_key(c: SpreadConfig) -> str:
+    keys = ("roller_diameter_mm", "d50_um", "psd", "psd_spread", "gap_um", "supply_length_mm",
+            "heap_height_um", "seed", "precision", "dt_fraction", "settle_steps", "length_mm")
+    blob = json.dumps({k: getattr(c, k) for k in keys} | {"width": c.width}, sort_keys=True)
+    if c.psd not in ("normal", "lognormal"):
+        blob += hashlib.sha256(open(c.psd, "rb").read()).hexdigest()
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def start_pass(sim, roller, c: SpreadConfig, lay: Layout):
+    """Set the roller moving from its start position at the current time."""
+    roller.translational_velocity = c.vs_mm_s * 1e-3
+    roller.surface_velocity_ratio = c.ratio
+    # start where the roller's surface just clears the settled heap
+    s = sim.state()
+    top = s["position"][:, 2] + s["radius"]
+    h = np.clip(lay.R + lay.gap - top, 0.0, lay.R)
+    x_touch = s["position"][:, 0] - np.sqrt(lay.R**2 - h**2)
+    roller.start_x = float(min(x_touch.min(), lay.x_h0)) - 0.02e-3
+    roller.start_time = sim.time
+    sim.update_wall(roller)
+
+
+def pass_steps(sim, roller, c: SpreadConfig, lay: Layout) -> int:
+    return int(math.ceil((lay.x_end - roller.start_x) / (c.vs_mm_s * 1e-3) / sim.dt))
+
+
+def measure(sim, lay: Layout) -> dict:
+    from .. import metrics
+
+    s = sim.state()
+    rho = np.array([m.density for m in sim.model.materials])[s["material"]]
+    region = ((lay.x_f0, 0.0, 0.0), (lay.x_f1, lay.width, lay.gap))
+    q = metrics.bed_quality(s["position"], s["radius"], rho, region, period_y=lay.width)
+    return dict(apparent_density_kg_m3=float(q["apparent_density"]),
+                density_std_kg_m3=float(q["density_std"]),
+                roughness_um=float(q["roughness_ra"]) * 1e6, coverage=float(q["coverage"]))

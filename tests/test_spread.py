@@ -1,0 +1,69 @@
+"""Roller kinematics, spreading config validation and a tiny end-to-end spread."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+import taichi_dem as td
+
+
+def test_roller_surface_velocity_both_senses(table1):
+    _, steel = table1
+    vs, ratio, R = 0.1, 0.5, 20e-3
+    for counter, sign in ((True, +1), (False, -1)):
+        roller = td.Roller(radius=R, gap=200e-6, start_x=0.0, translational_velocity=vs,
+                           surface_velocity_ratio=ratio, material=steel, counter_rotating=counter,
+                           start_time=0.0)
+        bottom = [0.0, 0.0, 200e-6]
+        v = roller.surface_velocity(bottom, t=0.0)
+        # counter-rotating: the lowest line moves forward relative to the axis (V_s + V_r)
+        assert v[0] == pytest.approx(vs + sign * ratio * vs)
+        assert v[2] == pytest.approx(0.0, abs=1e-15)
+        top = [0.0, 0.0, 200e-6 + 2 * R]
+        assert roller.surface_velocity(top)[0] == pytest.approx(vs - sign * ratio * vs)
+        assert roller.axis_x(0.01) == pytest.approx(vs * 0.01)
+
+
+def test_spread_config_errors_name_the_key():
+    from taichi_dem.scenes.spreading import SpreadConfig
+
+    with pytest.raises(ValueError, match=r"vs_mm_s must be in \[1, 1000\]"):
+        SpreadConfig(vs_mm_s=-5).validate()
+    with pytest.raises(ValueError, match="unknown config key"):
+        SpreadConfig.from_dict({"speed": 3})
+    for vs in (60, 320):  # Table 2 extremes are accepted
+        for ratio in (0.16, 2.63):
+            for dia in (4, 40):
+                for d50 in (30, 100):
+                    SpreadConfig(vs_mm_s=vs, ratio=ratio, roller_diameter_mm=dia, d50_um=d50).validate()
+
+
+def test_cli_bad_flag_exits_2(capsys):
+    from taichi_dem.cli import main
+
+    assert main(["spread", "--ratio", "9"]) == 2
+    assert "--ratio (ratio) must be in" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_tiny_spread_end_to_end(ti_cpu, tmp_path):
+    from taichi_dem.scenes.spread_run import run_spread
+    from taichi_dem.scenes.spreading import SpreadConfig
+
+    c = SpreadConfig(vs_mm_s=300, roller_diameter_mm=4, length_mm=0.3, supply_length_mm=0.5,
+                     heap_height_um=300, settle_steps=4000, frames=2, checkpoint_interval=0,
+                     cache_dir=str(tmp_path / "cache"))
+    out = str(tmp_path / "run")
+    m = run_spread(c, out, progress=False, init_taichi=False)
+    for f in ("metrics.json", "config.toml", "particles.pvd", "roller.pvd", "roller.csv",
+              "side_view.png", "surface_profile.png", "density_map.png", "checkpoint.npz"):
+        assert os.path.getsize(os.path.join(out, f)) > 0, f
+    assert len([f for f in os.listdir(os.path.join(out, "frames")) if f.endswith(".vtp")]) >= 4
+    saved = json.load(open(os.path.join(out, "metrics.json")))
+    for k in ("apparent_density_kg_m3", "density_std_kg_m3", "roughness_um", "coverage", "n_particles",
+              "steps", "simulated_time_s", "wall_time_s", "particle_steps_per_s"):
+        assert k in saved
+    assert m["coverage"] > 0.5           # the pass left a layer in the formation zone
+    assert 100 < m["apparent_density_kg_m3"] < 1000 * np.pi / 6 * 1.2
+    assert len(os.listdir(tmp_path / "cache")) == 1  # settled supply cached
