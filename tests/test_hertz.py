@@ -83,7 +83,7 @@ def test_paper_damping_without_clamp_is_eq9(table1):
     e_star, _ = effective_moduli(powder, steel)
     t_c, _ = hertz_reference(e_star, R, m, 0.5)
     dt = t_c / 300
-    sim = td.Simulation(domain=td.Box(lo=(-R, -R, -R), hi=(R, R, 6 * R), periodic=(True, True, False)),
+    sim = td.Simulation(domain=td.Box(lo=(-2 * R, -2 * R, -R), hi=(2 * R, 2 * R, 6 * R)),
                         model=model, gravity=(0, 0, 0), dt=dt, max_neighbors=4)
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
     sim.add_particles(position=[[0, 0, R * 1.01]], radius=R, material=powder, velocity=[[0, 0, -0.5]])
