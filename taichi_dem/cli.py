@@ -58,5 +58,7 @@ def main(argv=None) -> int:
         return 130
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # python -m taichi_dem.cli: use the package's module, one UsageError class
+    from taichi_dem.cli import main as _main
+
+    sys.exit(_main())

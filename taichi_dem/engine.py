@@ -25,6 +25,7 @@ import numpy as np
 import taichi as ti
 
 from .contact import CONSTANT_TORQUE, EPSD, NONE
+from .forces.cohesion import coulomb_force, image_force, vdw_force
 from .forces.hertz_mindlin import mindlin_tangential, normal_force
 from .forces.rolling import constant_torque, epsd_torque, rolling_part
 from .neighbor import NeighborList
@@ -47,7 +48,10 @@ def not_finite(x):
 @ti.data_oriented
 class Engine:
     def __init__(self, capacity, n_materials, pair_table, model, domain, walls, wall_packed,
-                 real, gravity, skin, max_neighbors, cell_size):
+                 real, gravity, skin, max_neighbors, cell_size, vdw_cutoff=0.0, coulomb_cutoff=0.0,
+                 max_far_neighbors=0):
+        """``vdw_cutoff`` > 0 compiles the van der Waals term in, ``coulomb_cutoff`` > 0 the charges
+        (and the image charges on conducting walls); 0 leaves them out of the kernels."""
         self.capacity = int(capacity)
         self.real = real
         self.model = model
@@ -61,7 +65,14 @@ class Engine:
         self.rolling = model.rolling_id
         self.clamp = model.damping != "paper"
         self.eta_r = float(model.rolling_damping)
+        self.vdw = vdw_cutoff > 0.0
+        self.vdw_cutoff = float(vdw_cutoff)
+        self.vdw_z0 = float(model.vdw_min_separation)
+        self.vdw_scale = float(model.vdw_scale)
+        self.coulomb = coulomb_cutoff > 0.0
+        self.coulomb_cutoff = float(coulomb_cutoff)
         self.wall_kinds = tuple(w.kind for w in walls)
+        self.wall_conducting = tuple(bool(getattr(w, "conducting", False)) for w in walls)
         self.n_walls = len(walls)
         self.K = int(max_neighbors)
         nw = max(self.n_walls, 1)
@@ -79,6 +90,8 @@ class Engine:
         self.mass = ti.field(real, cap)
         self.inv_inertia = ti.field(real, cap)
         self.mat = ti.field(ti.i32, cap)
+        if self.coulomb:
+            self.charge = ti.field(real, cap)
         # -- contact history, aligned with the neighbour list rows; walls get their own slots
         self.xi = vec(real, (cap, self.K))
         self.xi_tmp = vec(real, (cap, self.K))
@@ -89,7 +102,8 @@ class Engine:
             self.mr_w = vec(real, (cap, nw))
         # -- parameters: material-pair table, walls
         m = max(n_materials, 1)
-        self.pair = {k: ti.field(real, (m, m)) for k in ("e_star", "g_star", "damp", "mu", "mu_r")}
+        self.pair = {k: ti.field(real, (m, m)) for k in ("e_star", "g_star", "damp", "mu", "mu_r",
+                                                          "hamaker")}
         for k, fld in self.pair.items():
             fld.from_numpy(np.asarray(pair_table[k], dtype=np.float32 if real == ti.f32 else np.float64))
         self.w_origin = vec(ti.f64, nw)
@@ -101,7 +115,10 @@ class Engine:
         for k, (wall, pk) in enumerate(zip(walls, wall_packed)):
             self.set_wall(k, pk, model.material_id(wall.material))
         self.bad_particle = ti.field(ti.i32, shape=())
-        self.nl = NeighborList(cap, self.K, domain.lo, domain.hi, domain.periodic, cell_size)
+        self.nl = NeighborList(cap, self.K, domain.lo, domain.hi, domain.periodic, cell_size,
+                               contact_extra=self.vdw_cutoff,
+                               far_range=self.coulomb_cutoff + self.skin if self.coulomb else 0.0,
+                               max_far=max_far_neighbors)
 
     def set_wall(self, k, pk, mat_id):
         self.w_origin[k] = pk["origin"]
@@ -246,7 +263,17 @@ class Engine:
                 rj = self.radius[j]
                 rs = ri + rj
                 dist2 = d.norm_sqr()
-                if dist2 < rs * rs:
+                reach = rs
+                if ti.static(self.vdw):
+                    reach = rs + self.vdw_cutoff
+                f_coh = ti.cast(0.0, self.real)
+                if ti.static(self.vdw):
+                    if dist2 < reach * reach and dist2 > 0.0:
+                        dist = ti.sqrt(dist2)
+                        f_coh = vdw_force(self.pair["hamaker"][mi, self.mat[j]], ri * rj / rs, dist - rs,
+                                          self.vdw_z0, self.vdw_cutoff, self.vdw_scale)
+                        force += f_coh * (d / dist)  # eq. 11, attractive along n
+                if dist2 < rs * rs and dist2 > 0.0:  # coincident centres: no normal, no force
                     dist = ti.sqrt(dist2)
                     nrm = d / dist
                     m_j = self.mass[j]
@@ -262,7 +289,7 @@ class Engine:
                                                  (vpi - self.vp[j]).dot(nrm), wi - self.w[j],
                                                  ri * rj / rs, m_i * m_j / (m_i + m_j), ri,
                                                  inv_ii + inv_ij, inertia_r, self.xi[i, k], mr, dt,
-                                                 hist_dt, 0.0)
+                                                 hist_dt, f_coh)
                     force += fc
                     torque += tc
                     self.xi[i, k] = h
@@ -272,11 +299,27 @@ class Engine:
                     self.xi[i, k] = zero3
                     if ti.static(self.rolling == EPSD):
                         self.mr[i, k] = zero3
+            if ti.static(self.coulomb):
+                qi = self.charge[i]
+                for k in range(self.nl.count_far[i]):
+                    j = self.nl.nb_far[i, k]
+                    d = ti.cast(self.nl.min_image(self.x[j] - xi_pos), self.real)
+                    dist = d.norm()
+                    if dist < self.coulomb_cutoff and dist > 0.0:
+                        force += coulomb_force(qi * self.charge[j], dist, ri + self.radius[j]) * (d / dist)  # eq. 13
             for w in ti.static(range(self.n_walls)):
                 h, nw, vs, ws = wall_geometry(self.wall_kinds[w], self.w_origin[w], self.w_axis[w],
                                               self.w_radius[w], self.w_vel[w], self.w_omega[w],
                                               xi_pos, t)
                 delta = ri - ti.cast(h, self.real)
+                f_coh_w = ti.cast(0.0, self.real)
+                if ti.static(self.vdw):
+                    f_coh_w = vdw_force(self.pair["hamaker"][mi, self.w_mat[w]], ri, -delta, self.vdw_z0,
+                                        self.vdw_cutoff, self.vdw_scale)
+                    force += f_coh_w * ti.cast(nw, self.real)  # eq. 12
+                if ti.static(self.coulomb and self.wall_conducting[w]):
+                    if h < self.coulomb_cutoff:
+                        force += image_force(self.charge[i], ti.cast(h, self.real), ri) * ti.cast(nw, self.real)  # eq. 14
                 if delta > 0.0:
                     nrm = ti.cast(nw, self.real)
                     vc = (vi - ti.cast(vs, self.real)) + (ri * wi).cross(nrm)
@@ -288,7 +331,7 @@ class Engine:
                     fc, tc, hist, mr = self.contact(mi, self.w_mat[w], nrm, delta, vc,
                                                     (vpi - ti.cast(vs, self.real)).dot(nrm),
                                                     wi - ti.cast(ws, self.real), ri, m_i, ri, inv_ii,
-                                                    inertia_r, self.xi_w[i, w], mr, dt, hist_dt, 0.0)
+                                                    inertia_r, self.xi_w[i, w], mr, dt, hist_dt, f_coh_w)
                     force += fc
                     torque += tc
                     self.xi_w[i, w] = hist

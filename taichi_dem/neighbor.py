@@ -22,7 +22,10 @@ OVERFLOW = 8  # error bit returned by build()
 
 @ti.data_oriented
 class NeighborList:
-    def __init__(self, capacity: int, max_neighbors: int, lo, hi, periodic, cell_size: float):
+    def __init__(self, capacity: int, max_neighbors: int, lo, hi, periodic, cell_size: float,
+                 contact_extra: float = 0.0, far_range: float = 0.0, max_far: int = 0):
+        """``contact_extra``: gap added to r_i + r_j + skin (the vdW cutoff); ``far_range`` > 0 also
+        builds a second, history-free list of all j with |x_j - x_i| < far_range (charges)."""
         self.capacity = int(capacity)
         self.K = int(max_neighbors)
         self.lo = tuple(float(v) for v in lo)
@@ -39,6 +42,13 @@ class NeighborList:
         self.count = ti.field(ti.i32, shape=self.capacity)
         self.nb_new = ti.field(ti.i32, shape=(self.capacity, self.K))   # list being built
         self.count_new = ti.field(ti.i32, shape=self.capacity)
+        self.contact_extra = float(contact_extra)
+        self.far = far_range > 0.0
+        self.far_range = float(far_range)
+        self.K_far = int(max_far)
+        if self.far:
+            self.nb_far = ti.field(ti.i32, shape=(self.capacity, self.K_far))
+            self.count_far = ti.field(ti.i32, shape=self.capacity)
         self.overflow_particle = ti.field(ti.i32, shape=())
         self.overflow_count = ti.field(ti.i32, shape=())
 
@@ -90,6 +100,7 @@ class NeighborList:
             ri = ti.cast(radius[i], ti.f64)
             ci = self.cell_coords(xi)
             cnt = 0
+            cnt_far = 0
             lo_off = ti.Vector([-1, -1, -1])
             hi_off = ti.Vector([1, 1, 1])
             for a in ti.static(range(3)):
@@ -112,14 +123,26 @@ class NeighborList:
                                 j = self.sorted_ids[p]
                                 if j != i:
                                     d = self.min_image(x[j] - xi)
-                                    rc = ri + ti.cast(radius[j], ti.f64) + skin
-                                    if d.norm_sqr() < rc * rc:
+                                    rc = ri + ti.cast(radius[j], ti.f64) + skin + self.contact_extra
+                                    d2 = d.norm_sqr()
+                                    if d2 < rc * rc:
                                         if cnt < self.K:
                                             self.nb_new[i, cnt] = j
                                         cnt += 1
+                                    if ti.static(self.far):
+                                        if d2 < self.far_range * self.far_range:
+                                            if cnt_far < self.K_far:
+                                                self.nb_far[i, cnt_far] = j
+                                            cnt_far += 1
             if cnt > self.K:
                 ti.atomic_add(self.overflow_count[None], 1)
                 ti.atomic_min(self.overflow_particle[None], i)
                 cnt = self.K
             self.count_new[i] = cnt
+            if ti.static(self.far):
+                if cnt_far > self.K_far:
+                    ti.atomic_add(self.overflow_count[None], 1)
+                    ti.atomic_min(self.overflow_particle[None], i)
+                    cnt_far = self.K_far
+                self.count_far[i] = cnt_far
         return OVERFLOW if self.overflow_count[None] > 0 else 0

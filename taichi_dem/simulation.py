@@ -33,8 +33,9 @@ from .neighbor import OVERFLOW
 
 DEFAULT_DT_FRACTION = 0.15
 DEFAULT_SKIN_FRACTION = 0.2   # skin = 0.2 r_max (0.1 d_max)
+COULOMB_CUTOFF_DIAMETERS = 3.0  # default Coulomb cutoff, in largest diameters (centre distance)
 PARTICLE_KEYS = ("position", "velocity", "angular_velocity", "force", "torque", "radius",
-                 "material", "mass")
+                 "material", "mass", "charge")
 
 
 def _as_array(name, value, n, width=None, allow_scalar=False):
@@ -66,7 +67,7 @@ class Simulation:
     def __init__(self, domain: Box, model: ContactModel, gravity=(0.0, 0.0, -9.81), dt=None,
                  precision: str = "f64", capacity: int | None = None, skin: float | None = None,
                  max_neighbors: int | None = None, backup_interval: int = 2000,
-                 failure_dir: str = "."):
+                 failure_dir: str = ".", max_far_neighbors: int | None = None):
         if not isinstance(domain, Box):
             raise ValueError("Simulation: domain must be a taichi_dem.Box")
         if not isinstance(model, ContactModel):
@@ -91,13 +92,14 @@ class Simulation:
         self._dt_user = dt
         self._skin_user = skin
         self._max_neighbors_user = max_neighbors
+        self._max_far_user = max_far_neighbors
         self._capacity_user = capacity
         self.backup_interval = int(backup_interval)
         self.failure_dir = failure_dir
         self.walls: list = []
         self._wall_t0: list[float] = []
         self._host = {k: np.zeros((0, 3)) for k in ("position", "velocity", "angular_velocity")}
-        self._host.update(radius=np.zeros(0), material=np.zeros(0, np.int32))
+        self._host.update(radius=np.zeros(0), material=np.zeros(0, np.int32), charge=np.zeros(0))
         self._engine: Engine | None = None
         self._engine_stale = True
         self.n_particles = 0
@@ -132,7 +134,8 @@ class Simulation:
 
     def add_particles(self, position, radius, material: Material, velocity=None,
                       angular_velocity=None, charge=None):
-        """Add spheres (SI units). Returns the indices of the new particles."""
+        """Add spheres (SI units: m, m/s, rad/s; ``charge`` in coulombs, scalar or per particle).
+        Returns the indices of the new particles."""
         pos = np.asarray(position, dtype=float)
         if pos.ndim == 1 and pos.shape == (3,):
             pos = pos.reshape(1, 3)
@@ -147,8 +150,7 @@ class Simulation:
         vel = _as_array("velocity", np.zeros((n, 3)) if velocity is None else velocity, n, 3)
         omg = _as_array("angular_velocity", np.zeros((n, 3)) if angular_velocity is None
                         else angular_velocity, n, 3)
-        if charge is not None and np.any(np.asarray(charge, float) != 0):
-            raise ValueError("add_particles: charge is not supported yet by this engine build")
+        q = _as_array("charge", 0.0 if charge is None else charge, n, allow_scalar=True)
         mid = self.model.material_id(material)
         known = set(int(m) for m in np.unique(self._host["material"])) | {mid}
         for other in known:
@@ -174,6 +176,7 @@ class Simulation:
         h["angular_velocity"] = np.vstack([h["angular_velocity"], omg])
         h["radius"] = np.concatenate([h["radius"], rad])
         h["material"] = np.concatenate([h["material"], np.full(n, mid, np.int32)])
+        h["charge"] = np.concatenate([h["charge"], q])
         first = self.n_particles
         self.n_particles += n
         self._engine_stale = True
@@ -199,11 +202,40 @@ class Simulation:
         return DEFAULT_DT_FRACTION * self.critical_dt() if self.n_particles else None
 
     # ------------------------------------------------------------------ device state
+    def vdw_cutoff(self) -> float:
+        """Gap (m) beyond which van der Waals is zero; 0 when no pair has a Hamaker constant.
+
+        Default (``ContactModel(vdw_cutoff=None)``): the gap at which the largest Hamaker force on
+        the smallest particle, A·scale·R/(6 Z²) with R = r_min, falls to 1 % of its weight
+        (|g|, at least 9.81 m/s²), kept within [2 Z0, 0.25 r_min]."""
+        m = self.model
+        if not m.cohesive:
+            return 0.0
+        if m.vdw_cutoff is not None:
+            return float(m.vdw_cutoff)
+        h = self._host
+        a_max = max(p["hamaker"] for p in m._pairs.values())
+        i = int(np.argmin(h["radius"]))
+        r = float(h["radius"][i])
+        weight = m.materials[h["material"][i]].density * 4 / 3 * math.pi * r**3 * max(
+            float(np.linalg.norm(self.gravity)), 9.81)
+        zc = math.sqrt(a_max * m.vdw_scale * r / (6.0 * 0.01 * weight))
+        return min(max(zc, 2.0 * m.vdw_min_separation), 0.25 * r)
+
+    def coulomb_cutoff(self) -> float:
+        """Centre distance (m) beyond which charges do not interact; 0 when no particle is charged.
+        Default (``ContactModel(coulomb_cutoff=None)``): ``COULOMB_CUTOFF_DIAMETERS`` × d_max."""
+        if self.n_particles == 0 or not np.any(self._host["charge"] != 0):
+            return 0.0
+        if self.model.coulomb_cutoff is not None:
+            return float(self.model.coulomb_cutoff)
+        return COULOMB_CUTOFF_DIAMETERS * 2.0 * float(self._host["radius"].max())
+
     def _sizes(self):
         r_max = float(self._host["radius"].max())
         r_min = float(self._host["radius"].min())
         skin = self._skin_user if self._skin_user is not None else DEFAULT_SKIN_FRACTION * r_max
-        cell = 2.0 * r_max + skin
+        cell = max(2.0 * r_max + skin + self.vdw_cutoff(), self.coulomb_cutoff() + skin)
         if self._max_neighbors_user is not None:
             k = int(self._max_neighbors_user)
         else:  # centres within r_min + r_max + skin of a small particle, at close packing
@@ -225,8 +257,14 @@ class Simulation:
         if self._engine is not None and cap > self._engine.capacity:
             cap = max(cap, int(1.5 * self._engine.capacity))
         packed = [w.packed(t0) for w, t0 in zip(self.walls, self._wall_t0)]
+        qc = self.coulomb_cutoff()
+        k_far = 0
+        if qc > 0:
+            r_min = float(self._host["radius"].min())
+            k_far = self._max_far_user or min(2048, int(0.74 * ((qc + skin) / r_min) ** 3) + 16)
         self._engine = Engine(cap, len(self.model.materials), self.model.pair_table(), self.model,
-                              self.domain, self.walls, packed, self.real, self.gravity, skin, k, cell)
+                              self.domain, self.walls, packed, self.real, self.gravity, skin, k, cell,
+                              vdw_cutoff=self.vdw_cutoff(), coulomb_cutoff=qc, max_far_neighbors=k_far)
         self._engine_stale = False
         self._push_state()
         if old is not None:
@@ -256,6 +294,8 @@ class Simulation:
         e.mass.from_numpy(pad(mass).astype(rdt) + (np.arange(cap) >= n))  # padding: mass 1
         e.inv_inertia.from_numpy(pad(inv_inertia).astype(rdt))
         e.mat.from_numpy(pad(h["material"]))
+        if e.coulomb:
+            e.charge.from_numpy(pad(h["charge"]).astype(rdt))
         self._host_forces = None
 
     def _pull_state(self):
@@ -347,8 +387,11 @@ class Simulation:
             i = int(e.nl.overflow_particle[None])
             count = int(e.nl.overflow_count[None])
             what = (f"neighbour-list overflow: particle {i} (and {count - 1} others) has more than "
-                    f"{e.K} neighbours within r_i + r_j + skin; raise Simulation(max_neighbors=...) "
-                    f"above {e.K} or reduce the skin (now {e.skin:.3g} m)")
+                    f"{e.K} neighbours within r_i + r_j + skin"
+                    + (f" or more than {e.nl.K_far} within the Coulomb cutoff {e.coulomb_cutoff:.3g} m"
+                       " (raise max_far_neighbors=...)" if e.coulomb else "")
+                    + f"; raise Simulation(max_neighbors=...) above {e.K} or reduce the skin "
+                    f"(now {e.skin:.3g} m)")
         else:
             i = int(e.bad_particle[None])
             x = e.x[i].to_numpy() if 0 <= i < self.n_particles else None
@@ -381,13 +424,13 @@ class Simulation:
             return dict(position=h["position"].copy(), velocity=h["velocity"].copy(),
                         angular_velocity=h["angular_velocity"].copy(), force=z, torque=z.copy(),
                         radius=h["radius"].copy(), material=h["material"].copy(),
-                        mass=rho * 4 / 3 * np.pi * h["radius"] ** 3)
+                        mass=rho * 4 / 3 * np.pi * h["radius"] ** 3, charge=h["charge"].copy())
         e = self._engine
         return dict(position=e.x.to_numpy()[:n], velocity=e.v.to_numpy()[:n].astype(float),
                     angular_velocity=e.w.to_numpy()[:n].astype(float),
                     force=e.f.to_numpy()[:n].astype(float), torque=e.t.to_numpy()[:n].astype(float),
                     radius=e.radius.to_numpy()[:n].astype(float), material=e.mat.to_numpy()[:n],
-                    mass=e.mass.to_numpy()[:n].astype(float))
+                    mass=e.mass.to_numpy()[:n].astype(float), charge=self._host["charge"].copy())
 
     def contacts(self) -> int:
         """Number of particle-particle contacts (pairs with overlap > 0)."""

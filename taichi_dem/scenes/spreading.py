@@ -247,3 +247,10 @@ def measure(sim, lay: Layout) -> dict:
     return dict(apparent_density_kg_m3=float(q["apparent_density"]),
                 density_std_kg_m3=float(q["density_std"]),
                 roughness_um=float(q["roughness_ra"]) * 1e6, coverage=float(q["coverage"]))
+
+
+def run_spread_case(params: dict, out_dir: str) -> dict:
+    """The study layer's simulate function (see :func:`taichi_dem.scenes.spread_run.run_spread_case`)."""
+    from .spread_run import run_spread_case as run
+
+    return run(params, out_dir)

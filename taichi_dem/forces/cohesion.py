@@ -1,0 +1,39 @@
+"""Non-contact forces: van der Waals (paper eq. 11-12), Coulomb (eq. 13), image charge (eq. 14).
+
+Conventions: see :mod:`taichi_dem.forces`; every function returns a scalar magnitude along n
+(n points from particle i to its partner): positive = attraction (force on i along +n).
+
+* van der Waals, Hamaker smooth spheres: F = A/(12 Z²) · d_i d_j/(d_i + d_j) = A R*/(6 Z²)
+  (eq. 11; eq. 12 is the same with R* = R_i for a wall), multiplied by ``scale`` (an
+  asperity/roughness reduction factor, 1 = the paper's smooth spheres). Z is the surface gap
+  clamped below at Z0 (``vdw_min_separation``): while two surfaces overlap the force stays at
+  its Z0 value, F0 = A R*/(6 Z0²). Zero beyond ``cutoff`` (a gap).
+* Coulomb: F = -q_i q_j / (4π ε0 r²) (like charges repel), with r clamped below at r_i + r_j so
+  that overlapping or coincident particles give a finite force (coincident: no direction, zero).
+* Image charge above a conducting wall: F = q² / (4π ε0 (2h)²) towards the wall, h the distance
+  from the particle centre to the surface (eq. 14 with Z0 + s = h), clamped below at R_i.
+"""
+import taichi as ti
+
+K_COULOMB = 8.9875517923e9  # 1/(4π ε0), N m² C⁻²
+
+
+@ti.func
+def vdw_force(hamaker, r_eff, gap, z0, cutoff, scale):
+    f = 0.0
+    if gap < cutoff:
+        z = ti.max(gap, z0)
+        f = scale * hamaker * r_eff / (6.0 * z * z)
+    return f
+
+
+@ti.func
+def coulomb_force(qq, dist, r_sum):
+    r = ti.max(dist, r_sum)
+    return -K_COULOMB * qq / (r * r)
+
+
+@ti.func
+def image_force(q, h, radius):
+    s = 2.0 * ti.max(h, radius)
+    return K_COULOMB * q * q / (s * s)
