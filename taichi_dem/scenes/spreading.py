@@ -45,6 +45,8 @@ RANGES = {
     "supply_length_mm": (0.2, 50.0, "mm"),
     "heap_height_um": (20.0, 5000.0, "µm"),
     "dt_fraction": (0.01, 1.0, "of the Rayleigh time"),
+    "hamaker_scale": (1e-6, 1.0, ""),
+    "charge_factor": (0.0, 1.0, "(fraction of the air-breakdown charge)"),
     "settle_steps": (0, 10**8, "steps"),
     "frames": (0, 10000, ""),
     "checkpoint_interval": (0, 10**9, "steps"),
@@ -67,6 +69,9 @@ class SpreadConfig:
     supply_length_mm: float = 1.2
     heap_height_um: float = 420.0
     counter_rotating: bool = True
+    cohesion: bool = True             # Table 1 Hamaker constants (eq. 11-12), scaled by hamaker_scale
+    hamaker_scale: float = 0.007      # asperity reduction: granular Bond number ~10 at D50 = 50 µm
+    charge_factor: float = 0.0        # Table 1 "charge generation factor" (0.03); 0 = no charges
     seed: int = 0
     precision: str = "f64"
     arch: str = "cpu"
@@ -113,15 +118,24 @@ class SpreadConfig:
         return cls(**d).validate()
 
 
-def table1_materials(model_kw=None):
-    """Table 1 powder (PA3200) and steel with their pair parameters (no cohesion)."""
+def table1_materials(cohesion=True, hamaker_scale=1.0, model_kw=None):
+    """Table 1 powder (PA3200) and steel with their pair parameters.
+
+    Cohesion: Table 1's Hamaker constants (7.21e-20 J powder-powder, 9.72e-20 J powder-wall)
+    with Z0 = 0.4 nm give smooth-sphere pull-off forces F0 = A R*/(6 Z0²) of ~1500 particle
+    weights at D50 = 50 µm, far stickier than PA12 spreads. The spreading case therefore scales
+    the Hamaker force by ``hamaker_scale`` = 0.007 (an asperity-reduction factor, as MFiX-DEM
+    offers), which gives a granular Bond number ~10 at 50 µm, in line with the pull-off force
+    3/2 π γ R* of a PA12 surface energy γ ~ 0.1 mJ/m² reported for laser-sintering powders;
+    the Bond number scales as 1/D², so finer powders are more cohesive, as the paper observes."""
     import taichi_dem as td
 
     powder = td.Material("PA3200", density=1000.0, shear_modulus=61e6, poisson=0.35)
     steel = td.Material("steel", density=7800.0, shear_modulus=80e9, poisson=0.30)
-    model = td.ContactModel(rolling="constant_torque", **(model_kw or {}))
-    model.set_pair(powder, powder, restitution=0.11, friction=0.48, rolling_friction=0.24)
-    model.set_pair(powder, steel, restitution=0.52, friction=0.51, rolling_friction=0.15)
+    model = td.ContactModel(rolling="constant_torque", vdw_scale=hamaker_scale, **(model_kw or {}))
+    a_pp, a_pw = (7.21e-20, 9.72e-20) if cohesion else (0.0, 0.0)
+    model.set_pair(powder, powder, restitution=0.11, friction=0.48, rolling_friction=0.24, hamaker=a_pp)
+    model.set_pair(powder, steel, restitution=0.52, friction=0.51, rolling_friction=0.15, hamaker=a_pw)
     return powder, steel, model
 
 
@@ -175,7 +189,7 @@ def build(c: SpreadConfig, failure_dir="."):
     from ..insertion import random_packing
 
     lay = Layout.of(c)
-    powder, steel, model = table1_materials()
+    powder, steel, model = table1_materials(c.cohesion, c.hamaker_scale)
     rng = np.random.default_rng(c.seed)
     psd = _size_distribution(c)
     loose = 0.22  # well below random insertion's jamming (~0.3 in a thin box)
@@ -204,7 +218,12 @@ def build(c: SpreadConfig, failure_dir="."):
                        surface_velocity_ratio=0.0, material=steel, counter_rotating=c.counter_rotating,
                        start_time=0.0)
     sim.add_wall(roller)
-    sim.add_particles(position=pos, radius=rad, material=powder, velocity=vel)
+    charge = None
+    if c.charge_factor > 0:
+        from ..insertion import charge_from_generation_factor
+
+        charge = charge_from_generation_factor(rad, factor=c.charge_factor)
+    sim.add_particles(position=pos, radius=rad, material=powder, velocity=vel, charge=charge)
     if c.dt_fraction != 0.15:
         sim._dt_user = c.dt_fraction * sim.critical_dt()
     return sim, roller, lay
@@ -212,7 +231,8 @@ def build(c: SpreadConfig, failure_dir="."):
 
 def supply_key(c: SpreadConfig) -> str:
     keys = ("roller_diameter_mm", "d50_um", "psd", "psd_spread", "gap_um", "supply_length_mm",
-            "heap_height_um", "seed", "precision", "dt_fraction", "settle_steps", "length_mm")
+            "heap_height_um", "seed", "precision", "dt_fraction", "settle_steps", "length_mm",
+            "cohesion", "hamaker_scale", "charge_factor")
     blob = json.dumps({k: getattr(c, k) for k in keys} | {"width": c.width}, sort_keys=True)
     if c.psd not in ("normal", "lognormal"):
         blob += hashlib.sha256(open(c.psd, "rb").read()).hexdigest()
