@@ -49,9 +49,10 @@ def not_finite(x):
 class Engine:
     def __init__(self, capacity, n_materials, pair_table, model, domain, walls, wall_packed,
                  real, gravity, skin, max_neighbors, cell_size, vdw_cutoff=0.0, coulomb_cutoff=0.0,
-                 max_far_neighbors=0):
+                 max_far_neighbors=0, sleep=None):
         """``vdw_cutoff`` > 0 compiles the van der Waals term in, ``coulomb_cutoff`` > 0 the charges
-        (and the image charges on conducting walls); 0 leaves them out of the kernels."""
+        (and the image charges on conducting walls); 0 leaves them out of the kernels.
+        ``sleep``: None, or a :class:`~taichi_dem.simulation.Sleep` (compiled in only then)."""
         self.capacity = int(capacity)
         self.real = real
         self.model = model
@@ -73,6 +74,14 @@ class Engine:
         self.coulomb_cutoff = float(coulomb_cutoff)
         self.wall_kinds = tuple(w.kind for w in walls)
         self.wall_conducting = tuple(bool(getattr(w, "conducting", False)) for w in walls)
+        # walls that may move (a roller, or a plane given a velocity) can wake sleeping particles
+        self.wall_moving = tuple(w.kind != 0 or bool(np.any(np.asarray(getattr(w, "velocity", 0.0)) != 0))
+                                 for w in walls)
+        self.sleep = sleep is not None
+        if self.sleep:
+            self.v_sleep = float(sleep.speed)
+            self.calm_steps = int(sleep.steps)
+            self.wake_distance = float(sleep.wake_distance)
         self.n_walls = len(walls)
         self.K = int(max_neighbors)
         nw = max(self.n_walls, 1)
@@ -90,6 +99,9 @@ class Engine:
         self.mass = ti.field(real, cap)
         self.inv_inertia = ti.field(real, cap)
         self.mat = ti.field(ti.i32, cap)
+        if self.sleep:
+            self.asleep = ti.field(ti.i32, cap)  # 0 awake, 1 asleep, 2 woken (history to reset)
+            self.calm = ti.field(ti.i32, cap)
         if self.coulomb:
             self.charge = ti.field(real, cap)
         # -- contact history, aligned with the neighbour list rows; walls get their own slots
@@ -130,7 +142,7 @@ class Engine:
 
     # ------------------------------------------------------------------ integrate
     @ti.kernel
-    def integrate(self, n: ti.i32, kick: ti.f64, dt: ti.f64) -> ti.i32:
+    def integrate(self, n: ti.i32, kick: ti.f64, dt: ti.f64, t: ti.f64) -> ti.i32:
         """Kick (v += kick·a), drift (x += dt·v), wrap periodic axes; returns REBUILD/NAN/LEFT bits."""
         g = ti.Vector(self.gravity, dt=self.real)
         k = ti.cast(kick, self.real)
@@ -138,30 +150,46 @@ class Engine:
         code = 0
         max_d2 = 0.0
         for i in range(n):
+            if ti.static(self.sleep):
+                if self.asleep[i] != 0 and self.wakes(i, t):
+                    self.asleep[i] = 2
+                if self.asleep[i] == 2:  # woken: restart its springs, integrate from rest
+                    self.reset_history(i)
+                    self.asleep[i] = 0
+                    self.calm[i] = 0
+                if self.asleep[i] == 1:
+                    continue
             a = self.f[i] / self.mass[i] + g
             v = self.v[i] + k * a
+            w = self.w[i] + k * self.inv_inertia[i] * self.t[i]
+            if ti.static(self.sleep):
+                v, w = self.maybe_sleep(i, v, w, t)
             self.v[i] = v
             self.vp[i] = v + ti.cast(0.5 * dt, self.real) * a
-            self.w[i] = self.w[i] + k * self.inv_inertia[i] * self.t[i]
+            self.w[i] = w
             x = self.x[i] + dt * ti.cast(v, ti.f64)
             xr = self.x_ref[i]
-            for a in ti.static(range(3)):
-                if ti.static(self.periodic[a]):
-                    if x[a] < self.lo[a]:
-                        x[a] += self.L[a]
-                        xr[a] += self.L[a]
-                    elif x[a] >= self.hi[a]:
-                        x[a] -= self.L[a]
-                        xr[a] -= self.L[a]
+            wrapped = False
+            for c in ti.static(range(3)):
+                if ti.static(self.periodic[c]):
+                    if x[c] < self.lo[c]:
+                        x[c] += self.L[c]
+                        xr[c] += self.L[c]
+                        wrapped = True
+                    elif x[c] >= self.hi[c]:
+                        x[c] -= self.L[c]
+                        xr[c] -= self.L[c]
+                        wrapped = True
             self.x[i] = x
-            self.x_ref[i] = xr
+            if wrapped:
+                self.x_ref[i] = xr
             if not_finite(x):
                 ti.atomic_or(code, NAN)
                 ti.atomic_min(self.bad_particle[None], i)
             else:
-                for a in ti.static(range(3)):
-                    if ti.static(not self.periodic[a]):
-                        if x[a] < self.lo[a] or x[a] > self.hi[a]:
+                for c in ti.static(range(3)):
+                    if ti.static(not self.periodic[c]):
+                        if x[c] < self.lo[c] or x[c] > self.hi[c]:
                             ti.atomic_or(code, LEFT_DOMAIN)
                             ti.atomic_min(self.bad_particle[None], i)
                 ti.atomic_max(max_d2, (x - xr).norm_sqr())
@@ -169,12 +197,66 @@ class Engine:
             code |= REBUILD
         return code
 
+    # ------------------------------------------------------------------ sleeping
+    @ti.func
+    def near_moving_wall(self, i, t):
+        near = False
+        for w in ti.static(range(self.n_walls)):
+            if ti.static(self.wall_moving[w]):
+                h, nw, vs, ws = wall_geometry(self.wall_kinds[w], self.w_origin[w], self.w_axis[w],
+                                              self.w_radius[w], self.w_vel[w], self.w_omega[w],
+                                              self.x[i], t)
+                if h - ti.cast(self.radius[i], ti.f64) < self.wake_distance:
+                    near = True
+        return near
+
+    @ti.func
+    def wakes(self, i, t):
+        return self.asleep[i] == 2 or self.near_moving_wall(i, t)
+
+    @ti.func
+    def maybe_sleep(self, i, v, w, t):
+        """Count calm steps (|v| and |ω| r below the sleep speed, no moving wall near); after
+        ``calm_steps`` of them the particle sleeps: it is neither integrated nor gathers forces."""
+        if v.norm() < self.v_sleep and w.norm() * self.radius[i] < self.v_sleep and not self.near_moving_wall(i, t):
+            self.calm[i] += 1
+            if self.calm[i] >= self.calm_steps:
+                self.asleep[i] = 1
+                v = ti.zero(v)
+                w = ti.zero(w)
+        else:
+            self.calm[i] = 0
+        return v, w
+
+    @ti.func
+    def reset_history(self, i):
+        for k in range(self.K):
+            self.xi[i, k] = ti.Vector.zero(self.real, 3)
+            if ti.static(self.rolling == EPSD):
+                self.mr[i, k] = ti.Vector.zero(self.real, 3)
+        for w in ti.static(range(max(self.n_walls, 1))):
+            self.xi_w[i, w] = ti.Vector.zero(self.real, 3)
+            if ti.static(self.rolling == EPSD):
+                self.mr_w[i, w] = ti.Vector.zero(self.real, 3)
+
+    @ti.kernel
+    def n_asleep(self, n: ti.i32) -> ti.i32:
+        c = 0
+        if ti.static(self.sleep):
+            for i in range(n):
+                if self.asleep[i] == 1:
+                    c += 1
+        return c
+
     @ti.kernel
     def sync(self, n: ti.i32, kick: ti.f64):
         """Closing half kick: brings velocities to the full step."""
         g = ti.Vector(self.gravity, dt=self.real)
         k = ti.cast(kick, self.real)
         for i in range(n):
+            if ti.static(self.sleep):
+                if self.asleep[i] == 1:
+                    continue
             self.v[i] += k * (self.f[i] / self.mass[i] + g)
             self.w[i] += k * self.inv_inertia[i] * self.t[i]
 
@@ -246,6 +328,9 @@ class Engine:
         dt = ti.cast(dt_, self.real)
         hist_dt = ti.cast(hist_dt_, self.real)
         for i in range(n):
+            if ti.static(self.sleep):
+                if self.asleep[i] == 1:
+                    continue  # frozen: keeps the force it had when it fell asleep
             xi_pos = self.x[i]
             ri = self.radius[i]
             mi = self.mat[i]
@@ -279,6 +364,9 @@ class Engine:
                     m_j = self.mass[j]
                     inv_ij = self.inv_inertia[j]
                     vc = (vi - self.v[j]) + (ri * wi + rj * self.w[j]).cross(nrm)
+                    if ti.static(self.sleep):
+                        if self.asleep[j] == 1 and vc.norm() > 2.0 * self.v_sleep:
+                            self.asleep[j] = 2  # a moving partner wakes it (next step)
                     mr = zero3
                     inertia_r = ti.cast(0.0, self.real)
                     if ti.static(self.rolling == EPSD):

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import os
 import time as _time
+from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
@@ -54,6 +55,23 @@ def _as_array(name, value, n, width=None, allow_scalar=False):
     return a
 
 
+@dataclass(frozen=True)
+class Sleep:
+    """Sleeping of particles at rest (``Simulation(sleep=Sleep(...))``; None = never).
+
+    A particle whose speed and surface spin speed |ω| r stay below ``speed`` (m/s) for
+    ``steps`` consecutive steps, with no moving wall (a roller, a moving plane) within
+    ``wake_distance`` (m) of its surface, sleeps: it is not integrated and does not gather
+    forces (it keeps its last force). It wakes when a moving wall comes within
+    ``wake_distance`` or an awake partner touches it with a relative contact speed above
+    2 × ``speed``; a woken particle restarts its tangential and rolling springs from zero.
+    The spreading case's values and their effect on the indices are in benchmarks/RESULTS.md."""
+
+    speed: float = 2e-4
+    steps: int = 2000
+    wake_distance: float = 50e-6
+
+
 class Simulation:
     """A DEM simulation of spheres in a :class:`Box` with analytic walls.
 
@@ -67,7 +85,7 @@ class Simulation:
     def __init__(self, domain: Box, model: ContactModel, gravity=(0.0, 0.0, -9.81), dt=None,
                  precision: str = "f64", capacity: int | None = None, skin: float | None = None,
                  max_neighbors: int | None = None, backup_interval: int = 2000,
-                 failure_dir: str = ".", max_far_neighbors: int | None = None):
+                 failure_dir: str = ".", max_far_neighbors: int | None = None, sleep: "Sleep | None" = None):
         if not isinstance(domain, Box):
             raise ValueError("Simulation: domain must be a taichi_dem.Box")
         if not isinstance(model, ContactModel):
@@ -93,6 +111,9 @@ class Simulation:
         self._skin_user = skin
         self._max_neighbors_user = max_neighbors
         self._max_far_user = max_far_neighbors
+        if sleep is not None and not isinstance(sleep, Sleep):
+            raise ValueError("Simulation: sleep must be None or a taichi_dem.simulation.Sleep")
+        self.sleep = sleep
         self._capacity_user = capacity
         self.backup_interval = int(backup_interval)
         self.failure_dir = failure_dir
@@ -264,7 +285,8 @@ class Simulation:
             k_far = self._max_far_user or min(2048, int(0.74 * ((qc + skin) / r_min) ** 3) + 16)
         self._engine = Engine(cap, len(self.model.materials), self.model.pair_table(), self.model,
                               self.domain, self.walls, packed, self.real, self.gravity, skin, k, cell,
-                              vdw_cutoff=self.vdw_cutoff(), coulomb_cutoff=qc, max_far_neighbors=k_far)
+                              vdw_cutoff=self.vdw_cutoff(), coulomb_cutoff=qc, max_far_neighbors=k_far,
+                              sleep=self.sleep)
         self._engine_stale = False
         self._push_state()
         if old is not None:
@@ -348,7 +370,7 @@ class Simulation:
             for s in range(steps):
                 kick = 0.5 * dt if self._synced else dt
                 self._synced = False
-                code = e.integrate(n, kick, dt)
+                code = e.integrate(n, kick, dt, self.time)
                 self.step += 1
                 self.time += dt
                 if code:
@@ -432,6 +454,12 @@ class Simulation:
                     radius=e.radius.to_numpy()[:n].astype(float), material=e.mat.to_numpy()[:n],
                     mass=e.mass.to_numpy()[:n].astype(float), charge=self._host["charge"].copy())
 
+    def n_asleep(self) -> int:
+        """Number of sleeping particles (0 without sleeping)."""
+        if self._engine is None or self._engine_stale:
+            return 0
+        return int(self._engine.n_asleep(self.n_particles))
+
     def contacts(self) -> int:
         """Number of particle-particle contacts (pairs with overlap > 0)."""
         s = self.state()
@@ -464,6 +492,8 @@ class Simulation:
                   velocity_raw=e.v.to_numpy()[:n], velocity_pred=e.vp.to_numpy()[:n], omega_raw=e.w.to_numpy()[:n])
         if hasattr(e, "mr"):
             ck.update(mr=e.mr.to_numpy()[:n], mr_w=e.mr_w.to_numpy()[:n])
+        if e.sleep:
+            ck.update(asleep=e.asleep.to_numpy()[:n], calm=e.calm.to_numpy()[:n])
         return ck
 
     def _restore_history(self, ck):
@@ -489,6 +519,9 @@ class Simulation:
         if hasattr(e, "mr") and "mr" in ck:
             put(e.mr, ck["mr"], (k_new, 3))
             put(e.mr_w, ck["mr_w"][:, :nw], (nw, 3))
+        if e.sleep and "asleep" in ck:
+            put(e.asleep, ck["asleep"], ())
+            put(e.calm, ck["calm"], ())
         put(e.f, ck["force_raw"], (3,))
         put(e.t, ck["torque_raw"], (3,))
         put(e.v, ck["velocity_raw"], (3,))

@@ -46,6 +46,8 @@ RANGES = {
     "heap_height_um": (20.0, 5000.0, "µm"),
     "dt_fraction": (0.01, 1.0, "of the Rayleigh time"),
     "hamaker_scale": (1e-6, 1.0, ""),
+    "sleep_speed_mm_s": (0.0, 100.0, "mm/s"),
+    "sleep_steps": (1, 10**7, "steps"),
     "charge_factor": (0.0, 1.0, "(fraction of the air-breakdown charge)"),
     "settle_steps": (0, 10**8, "steps"),
     "frames": (0, 10000, ""),
@@ -72,6 +74,8 @@ class SpreadConfig:
     cohesion: bool = True             # Table 1 Hamaker constants (eq. 11-12), scaled by hamaker_scale
     hamaker_scale: float = 0.007      # asperity reduction: granular Bond number ~10 at D50 = 50 µm
     charge_factor: float = 0.0        # Table 1 "charge generation factor" (0.03); 0 = no charges
+    sleep_speed_mm_s: float = 0.2     # particles slower than this for sleep_steps sleep; 0 = never
+    sleep_steps: int = 2000
     seed: int = 0
     precision: str = "f64"
     arch: str = "cpu"
@@ -209,8 +213,12 @@ def build(c: SpreadConfig, failure_dir="."):
     vel = np.zeros_like(pos)
     vel[:, 2] = -0.3  # thrown down: the loose heap collapses in ~1 ms
     dom = td.Box(lo=(0.0, 0.0, 0.0), hi=(lay.x_hi, lay.width, lay.z_hi), periodic=(False, True, False))
+    from ..simulation import Sleep
+
+    sleep = (Sleep(speed=c.sleep_speed_mm_s * 1e-3, steps=c.sleep_steps, wake_distance=c.d50_um * 1e-6)
+             if c.sleep_speed_mm_s > 0 else None)
     sim = td.Simulation(domain=dom, model=model, gravity=(0.0, 0.0, -9.81), precision=c.precision,
-                        failure_dir=failure_dir)
+                        failure_dir=failure_dir, sleep=sleep)
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(1, 0, 0), material=steel))
     sim.add_wall(td.Plane(point=(lay.x_hi, 0, 0), normal=(-1, 0, 0), material=steel))
