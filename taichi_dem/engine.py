@@ -49,7 +49,7 @@ def not_finite(x):
 class Engine:
     def __init__(self, capacity, n_materials, pair_table, model, domain, walls, wall_packed,
                  real, gravity, skin, max_neighbors, cell_size, vdw_cutoff=0.0, coulomb_cutoff=0.0,
-                 max_far_neighbors=0, sleep=None):
+                 max_far_neighbors=0, sleep=None, half_list=False):
         """``vdw_cutoff`` > 0 compiles the van der Waals term in, ``coulomb_cutoff`` > 0 the charges
         (and the image charges on conducting walls); 0 leaves them out of the kernels.
         ``sleep``: None, or a :class:`~taichi_dem.simulation.Sleep` (compiled in only then)."""
@@ -77,6 +77,7 @@ class Engine:
         # walls that may move (a roller, or a plane given a velocity) can wake sleeping particles
         self.wall_moving = tuple(w.kind != 0 or bool(np.any(np.asarray(getattr(w, "velocity", 0.0)) != 0))
                                  for w in walls)
+        self.half = bool(half_list)
         self.sleep = sleep is not None
         if self.sleep:
             self.v_sleep = float(sleep.speed)
@@ -130,7 +131,7 @@ class Engine:
         self.nl = NeighborList(cap, self.K, domain.lo, domain.hi, domain.periodic, cell_size,
                                contact_extra=self.vdw_cutoff,
                                far_range=self.coulomb_cutoff + self.skin if self.coulomb else 0.0,
-                               max_far=max_far_neighbors)
+                               max_far=max_far_neighbors, half=self.half)
 
     def set_wall(self, k, pk, mat_id):
         self.w_origin[k] = pk["origin"]
@@ -158,10 +159,16 @@ class Engine:
                     self.asleep[i] = 0
                     self.calm[i] = 0
                 if self.asleep[i] == 1:
+                    if ti.static(self.half):
+                        self.f[i] = ti.Vector.zero(self.real, 3)
+                        self.t[i] = ti.Vector.zero(self.real, 3)
                     continue
             a = self.f[i] / self.mass[i] + g
             v = self.v[i] + k * a
             w = self.w[i] + k * self.inv_inertia[i] * self.t[i]
+            if ti.static(self.half):  # the force kernel accumulates with atomics: start from zero
+                self.f[i] = ti.Vector.zero(self.real, 3)
+                self.t[i] = ti.Vector.zero(self.real, 3)
             if ti.static(self.sleep):
                 v, w = self.maybe_sleep(i, v, w, t)
             self.v[i] = v
@@ -240,6 +247,12 @@ class Engine:
                 self.mr_w[i, w] = ti.Vector.zero(self.real, 3)
 
     @ti.kernel
+    def zero_forces(self, n: ti.i32):
+        for i in range(n):
+            self.f[i] = ti.Vector.zero(self.real, 3)
+            self.t[i] = ti.Vector.zero(self.real, 3)
+
+    @ti.kernel
     def n_asleep(self, n: ti.i32) -> ti.i32:
         c = 0
         if ti.static(self.sleep):
@@ -298,28 +311,30 @@ class Engine:
     @ti.func
     def contact(self, mi, mj, n, delta, vc, vn_pred, w_rel, r_eff, m_eff, arm, inv_i_sum, inertia_r,
                 xi, mr, dt, hist_dt, f_coh):
-        """Compose the slots for one contact: returns (force on i, torque on i, xi, mr)."""
+        """Compose the slots for one contact. Returns (force on i, n × F_t, rolling torque on i, xi, mr);
+        the torque on i is arm_i (n × F_t) + M_r, on the partner r_j (n × F_t) - M_r."""
         vn = vc.dot(n)
         f_n, f_el = normal_force(self.pair["e_star"][mi, mj], r_eff, m_eff,
                                  self.pair["damp"][mi, mj], delta, vn_pred, self.clamp)
         force = -f_n * n
-        torque = ti.Vector.zero(self.real, 3)
+        tt = ti.Vector.zero(self.real, 3)
+        m_roll = ti.Vector.zero(self.real, 3)
         if ti.static(self.use_tangential):
             vt = vc - vn * n
             f_t, xi = mindlin_tangential(xi, n, vt, hist_dt, self.pair["g_star"][mi, mj], r_eff, m_eff,
                                          self.pair["damp"][mi, mj], delta, self.pair["mu"][mi, mj],
                                          f_el + f_coh)
             force += f_t
-            torque += (arm * n).cross(f_t)
+            tt = n.cross(f_t)
         if ti.static(self.rolling == CONSTANT_TORQUE):
-            torque += constant_torque(rolling_part(w_rel, n), self.pair["mu_r"][mi, mj], f_n,
+            m_roll = constant_torque(rolling_part(w_rel, n), self.pair["mu_r"][mi, mj], f_n,
                                       r_eff, inv_i_sum, dt)
         elif ti.static(self.rolling == EPSD):
             s_n = 2.0 * self.pair["e_star"][mi, mj] * ti.sqrt(r_eff * delta)  # eq. 10
             m_r, mr = epsd_torque(mr, n, rolling_part(w_rel, n), hist_dt, self.pair["mu_r"][mi, mj],
                                   f_n, r_eff, s_n, inertia_r, self.eta_r)
-            torque += m_r
-        return force, torque, xi, mr
+            m_roll = m_r
+        return force, tt, m_roll, xi, mr
 
     @ti.kernel
     def compute_forces(self, n: ti.i32, t: ti.f64, dt_: ti.f64, hist_dt_: ti.f64):
@@ -328,7 +343,7 @@ class Engine:
         dt = ti.cast(dt_, self.real)
         hist_dt = ti.cast(hist_dt_, self.real)
         for i in range(n):
-            if ti.static(self.sleep):
+            if ti.static(self.sleep and not self.half):
                 if self.asleep[i] == 1:
                     continue  # frozen: keeps the force it had when it fell asleep
             xi_pos = self.x[i]
@@ -358,6 +373,8 @@ class Engine:
                         f_coh = vdw_force(self.pair["hamaker"][mi, self.mat[j]], ri * rj / rs, dist - rs,
                                           self.vdw_z0, self.vdw_cutoff, self.vdw_scale)
                         force += f_coh * (d / dist)  # eq. 11, attractive along n
+                        if ti.static(self.half):
+                            self.f[j] -= f_coh * (d / dist)
                 if dist2 < rs * rs and dist2 > 0.0:  # coincident centres: no normal, no force
                     dist = ti.sqrt(dist2)
                     nrm = d / dist
@@ -373,13 +390,16 @@ class Engine:
                         mr = self.mr[i, k]
                         inertia_r = 1.0 / (1.0 / (1.0 / inv_ii + m_i * ri * ri)
                                            + 1.0 / (1.0 / inv_ij + m_j * rj * rj))
-                    fc, tc, h, mr = self.contact(mi, self.mat[j], nrm, rs - dist, vc,
+                    fc, tt, m_roll, h, mr = self.contact(mi, self.mat[j], nrm, rs - dist, vc,
                                                  (vpi - self.vp[j]).dot(nrm), wi - self.w[j],
                                                  ri * rj / rs, m_i * m_j / (m_i + m_j), ri,
                                                  inv_ii + inv_ij, inertia_r, self.xi[i, k], mr, dt,
                                                  hist_dt, f_coh)
                     force += fc
-                    torque += tc
+                    torque += ri * tt + m_roll
+                    if ti.static(self.half):
+                        self.f[j] -= fc
+                        self.t[j] += rj * tt - m_roll
                     self.xi[i, k] = h
                     if ti.static(self.rolling == EPSD):
                         self.mr[i, k] = mr
@@ -394,7 +414,10 @@ class Engine:
                     d = ti.cast(self.nl.min_image(self.x[j] - xi_pos), self.real)
                     dist = d.norm()
                     if dist < self.coulomb_cutoff and dist > 0.0:
-                        force += coulomb_force(qi * self.charge[j], dist, ri + self.radius[j]) * (d / dist)  # eq. 13
+                        fq = coulomb_force(qi * self.charge[j], dist, ri + self.radius[j]) * (d / dist)  # eq. 13
+                        force += fq
+                        if ti.static(self.half):
+                            self.f[j] -= fq
             for w in ti.static(range(self.n_walls)):
                 h, nw, vs, ws = wall_geometry(self.wall_kinds[w], self.w_origin[w], self.w_axis[w],
                                               self.w_radius[w], self.w_vel[w], self.w_omega[w],
@@ -416,12 +439,12 @@ class Engine:
                     if ti.static(self.rolling == EPSD):
                         mr = self.mr_w[i, w]
                         inertia_r = 1.0 / inv_ii + m_i * ri * ri
-                    fc, tc, hist, mr = self.contact(mi, self.w_mat[w], nrm, delta, vc,
+                    fc, tt, m_roll, hist, mr = self.contact(mi, self.w_mat[w], nrm, delta, vc,
                                                     (vpi - ti.cast(vs, self.real)).dot(nrm),
                                                     wi - ti.cast(ws, self.real), ri, m_i, ri, inv_ii,
                                                     inertia_r, self.xi_w[i, w], mr, dt, hist_dt, f_coh_w)
                     force += fc
-                    torque += tc
+                    torque += ri * tt + m_roll
                     self.xi_w[i, w] = hist
                     if ti.static(self.rolling == EPSD):
                         self.mr_w[i, w] = mr
@@ -429,5 +452,9 @@ class Engine:
                     self.xi_w[i, w] = zero3
                     if ti.static(self.rolling == EPSD):
                         self.mr_w[i, w] = zero3
-            self.f[i] = force
-            self.t[i] = torque
+            if ti.static(self.half):
+                self.f[i] += force
+                self.t[i] += torque
+            else:
+                self.f[i] = force
+                self.t[i] = torque

@@ -8,8 +8,8 @@
 * Counting sort: counts by atomic add, an exclusive prefix sum and the scatter run as serial
   loops (Taichi's PrefixSumExecutor does not run on the CPU; a serial scan over ~10⁴ cells
   costs ~20 µs), so the order inside a cell is the particle order: the list is deterministic.
-* Verlet list (full: each pair appears in both rows, which lets force kernels gather without
-  float atomics): row i holds every j with |x_j - x_i| < r_i + r_j + skin, in fixed capacity
+* Verlet list (full by default: each pair appears in both rows, which lets force kernels
+  gather without float atomics; ``half=True`` keeps only j > i for the atomic-add variant): row i holds every j with |x_j - x_i| < r_i + r_j + skin, in fixed capacity
   ``K`` per particle. Overflow is counted and reported with the first offending particle; it is
   never silently truncated. The list is rebuilt when some particle has moved more than skin/2
   since the last build (checked by the integrator).
@@ -23,7 +23,8 @@ OVERFLOW = 8  # error bit returned by build()
 @ti.data_oriented
 class NeighborList:
     def __init__(self, capacity: int, max_neighbors: int, lo, hi, periodic, cell_size: float,
-                 contact_extra: float = 0.0, far_range: float = 0.0, max_far: int = 0):
+                 contact_extra: float = 0.0, far_range: float = 0.0, max_far: int = 0,
+                 half: bool = False):
         """``contact_extra``: gap added to r_i + r_j + skin (the vdW cutoff); ``far_range`` > 0 also
         builds a second, history-free list of all j with |x_j - x_i| < far_range (charges)."""
         self.capacity = int(capacity)
@@ -43,6 +44,7 @@ class NeighborList:
         self.nb_new = ti.field(ti.i32, shape=(self.capacity, self.K))   # list being built
         self.count_new = ti.field(ti.i32, shape=self.capacity)
         self.contact_extra = float(contact_extra)
+        self.half = bool(half)  # half list: row i holds only j > i (each pair once)
         self.far = far_range > 0.0
         self.far_range = float(far_range)
         self.K_far = int(max_far)
@@ -121,7 +123,10 @@ class NeighborList:
                             c = self.cell_index(cc)
                             for p in range(self.cell_start[c], self.cell_start[c + 1]):
                                 j = self.sorted_ids[p]
-                                if j != i:
+                                take = j != i
+                                if ti.static(self.half):
+                                    take = j > i
+                                if take:
                                     d = self.min_image(x[j] - xi)
                                     rc = ri + ti.cast(radius[j], ti.f64) + skin + self.contact_extra
                                     d2 = d.norm_sqr()

@@ -85,7 +85,8 @@ class Simulation:
     def __init__(self, domain: Box, model: ContactModel, gravity=(0.0, 0.0, -9.81), dt=None,
                  precision: str = "f64", capacity: int | None = None, skin: float | None = None,
                  max_neighbors: int | None = None, backup_interval: int = 2000,
-                 failure_dir: str = ".", max_far_neighbors: int | None = None, sleep: "Sleep | None" = None):
+                 failure_dir: str = ".", max_far_neighbors: int | None = None, sleep: "Sleep | None" = None,
+                 pair_list: str = "full"):
         if not isinstance(domain, Box):
             raise ValueError("Simulation: domain must be a taichi_dem.Box")
         if not isinstance(model, ContactModel):
@@ -114,6 +115,9 @@ class Simulation:
         if sleep is not None and not isinstance(sleep, Sleep):
             raise ValueError("Simulation: sleep must be None or a taichi_dem.simulation.Sleep")
         self.sleep = sleep
+        if pair_list not in ("full", "half"):
+            raise ValueError(f"Simulation: pair_list must be 'full' or 'half', got {pair_list!r}")
+        self.pair_list = pair_list
         self._capacity_user = capacity
         self.backup_interval = int(backup_interval)
         self.failure_dir = failure_dir
@@ -286,7 +290,7 @@ class Simulation:
         self._engine = Engine(cap, len(self.model.materials), self.model.pair_table(), self.model,
                               self.domain, self.walls, packed, self.real, self.gravity, skin, k, cell,
                               vdw_cutoff=self.vdw_cutoff(), coulomb_cutoff=qc, max_far_neighbors=k_far,
-                              sleep=self.sleep)
+                              sleep=self.sleep, half_list=self.pair_list == "half")
         self._engine_stale = False
         self._push_state()
         if old is not None:
@@ -336,6 +340,7 @@ class Simulation:
             self._build_engine()
         if not self._forces_valid:
             self._rebuild(self.step)
+            self._engine.zero_forces(self.n_particles)
             self._engine.compute_forces(self.n_particles, self.time, self.dt, 0.0)
             self._forces_valid = True
             self._synced = True

@@ -199,3 +199,19 @@ def test_add_particles_after_run_grows_capacity(table1):
     s = sim.state()
     assert s["position"].shape == (4, 3)
     assert np.all(s["velocity"][:, 2] < 0)  # all fall under gravity
+
+
+def test_half_list_with_atomics_agrees_with_gather(table1):
+    """The atomic half-list variant computes the same forces (to round-off; sums are order-dependent)."""
+    powder, steel = table1
+    a = dense_cloud(powder, steel, "f64", seed=11)
+    b = dense_cloud(powder, steel, "f64", seed=11)
+    b.pair_list = "half"
+    a.run(steps=50)
+    b.run(steps=50)
+    sa, sb = a.state(), b.state()
+    scale = np.abs(sa["force"]).max()
+    assert np.abs(sa["force"] - sb["force"]).max() < 1e-9 * scale
+    assert np.abs(sa["torque"] - sb["torque"]).max() < 1e-9 * np.abs(sa["torque"]).max()
+    np.testing.assert_allclose(sa["position"], sb["position"], rtol=0, atol=1e-15)
+    assert b._engine.nl.count.to_numpy().sum() * 2 == a._engine.nl.count.to_numpy().sum()
