@@ -23,7 +23,17 @@ _COMMANDS = [
 from taichi_dem.errors import UsageError  # noqa: E402  (one class however this module is run)
 
 
+def _source_checkout_on_path():
+    """``benchmarks/`` is not installed with the package: from a source checkout, find it."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    if (root / "benchmarks" / "cli.py").exists() and str(root) not in sys.path:
+        sys.path.append(str(root))
+
+
 def build_parser() -> argparse.ArgumentParser:
+    _source_checkout_on_path()
     parser = argparse.ArgumentParser(
         prog="taichi-dem",
         description="DEM simulation of roller powder spreading for SLS, and the response-surface "

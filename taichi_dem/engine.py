@@ -8,12 +8,13 @@ overlaps are 5–200 nm); ``real`` (float32 or float64, the ``precision`` option
 velocities, forces, torques, radii, masses and contact history. Relative positions are formed
 in float64 and then cast, so float32 loses nothing on position resolution.
 
-Integration: velocity Verlet in its kick-drift form. After a force evaluation at t the
-velocity is kicked by a full dt (a half dt right after a synchronisation point) and the
-position drifted; forces are then evaluated once with the half-step velocity, so the contact
-history is advanced exactly once per step with the same velocity the damping sees (the
-"synchronised" scheme used by LAMMPS). ``sync()`` applies the closing half kick, so velocities
-read by ``state()`` are full-step values.
+Integration: velocity Verlet in its kick-drift (leapfrog) form. After a force evaluation at t
+the velocity is kicked by a full dt (a half dt on the very first step) and the position
+drifted; forces are then evaluated once, so the contact history is advanced exactly once per
+step with the half-step velocity, i.e. by the displacement the positions really made (the
+"synchronised" scheme of LAMMPS); the normal dashpot uses the predicted full-step velocity
+``vp``. The device always holds half-step velocities: ``Simulation.state()`` adds the closing
+half kick on the host, so splitting a run into pieces never changes the trajectory.
 
 Forces are gathered: each particle sums its own contacts from a full Verlet list, without float
 atomics. Both sides of a pair evaluate the same expressions on exactly negated inputs, so the
@@ -260,18 +261,6 @@ class Engine:
                 if self.asleep[i] == 1:
                     c += 1
         return c
-
-    @ti.kernel
-    def sync(self, n: ti.i32, kick: ti.f64):
-        """Closing half kick: brings velocities to the full step."""
-        g = ti.Vector(self.gravity, dt=self.real)
-        k = ti.cast(kick, self.real)
-        for i in range(n):
-            if ti.static(self.sleep):
-                if self.asleep[i] == 1:
-                    continue
-            self.v[i] += k * (self.f[i] / self.mass[i] + g)
-            self.w[i] += k * self.inv_inertia[i] * self.t[i]
 
     # ------------------------------------------------------------------ neighbours
     def rebuild(self, n: int) -> int:

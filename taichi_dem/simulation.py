@@ -130,7 +130,7 @@ class Simulation:
         self.n_particles = 0
         self.time = 0.0
         self.step = 0
-        self._synced = True
+        self._kicked = False  # device velocities are half-step values once the first half kick ran
         self._forces_valid = False
         self._backup = None
         self.n_rebuilds = 0
@@ -263,10 +263,12 @@ class Simulation:
         cell = max(2.0 * r_max + skin + self.vdw_cutoff(), self.coulomb_cutoff() + skin)
         if self._max_neighbors_user is not None:
             k = int(self._max_neighbors_user)
-        else:  # centres within r_min + r_max + skin of a small particle, at close packing
-            reach = r_min + 2.0 * r_max + skin
-            k = int(math.ceil(0.74 * (reach**3 - r_min**3) / r_max**3 * max(1.0, r_max / r_min) ** 0)) + 8
-            k = min(max(k, 16), 256)
+        else:  # partner centres within r_i + r_j + skin (+ vdW cutoff), at close packing: the
+            # worse of a small sphere among large ones and a large sphere among small ones
+            extra = skin + self.vdw_cutoff()
+            small = 0.74 * ((r_min + 2.0 * r_max + extra) ** 3 - r_min**3) / r_max**3
+            large = 0.74 * ((r_max + 2.0 * r_min + extra) ** 3 - r_max**3) / r_min**3
+            k = min(max(int(math.ceil(max(small, large))) + 8, 16), 1024)
         return skin, cell, k
 
     def _build_engine(self):
@@ -343,7 +345,6 @@ class Simulation:
             self._engine.zero_forces(self.n_particles)
             self._engine.compute_forces(self.n_particles, self.time, self.dt, 0.0)
             self._forces_valid = True
-            self._synced = True
             self._take_backup()
 
     def _rebuild(self, step):
@@ -373,8 +374,8 @@ class Simulation:
         t_wall = _time.perf_counter()
         try:
             for s in range(steps):
-                kick = 0.5 * dt if self._synced else dt
-                self._synced = False
+                kick = dt if self._kicked else 0.5 * dt
+                self._kicked = True
                 code = e.integrate(n, kick, dt, self.time)
                 self.step += 1
                 self.time += dt
@@ -387,26 +388,17 @@ class Simulation:
                 if self.backup_interval and self.step % self.backup_interval == 0:
                     self._take_backup()
                 if callback is not None and callback_interval and (s + 1) % callback_interval == 0:
-                    self._sync()
                     if callback(self):
                         break
         finally:
-            self._sync()
             self.wall_time += _time.perf_counter() - t_wall
         return self
 
-    def _sync(self):
-        if not self._synced:
-            self._engine.sync(self.n_particles, 0.5 * self.dt)
-            self._synced = True
-
     # ------------------------------------------------------------------ failure
     def _take_backup(self):
-        e, n = self._engine, self.n_particles
-        self._backup = dict(step=self.step, time=self.time, position=e.x.to_numpy()[:n],
-                            velocity=e.v.to_numpy()[:n], angular_velocity=e.w.to_numpy()[:n],
-                            radius=e.radius.to_numpy()[:n], material=e.mat.to_numpy()[:n],
-                            synced=self._synced)
+        s = self.state()
+        self._backup = dict(step=self.step, time=self.time, **{k: s[k] for k in (
+            "position", "velocity", "angular_velocity", "radius", "material", "charge")})
 
     def _fail(self, step, code):
         e = self._engine
@@ -453,11 +445,23 @@ class Simulation:
                         radius=h["radius"].copy(), material=h["material"].copy(),
                         mass=rho * 4 / 3 * np.pi * h["radius"] ** 3, charge=h["charge"].copy())
         e = self._engine
-        return dict(position=e.x.to_numpy()[:n], velocity=e.v.to_numpy()[:n].astype(float),
-                    angular_velocity=e.w.to_numpy()[:n].astype(float),
-                    force=e.f.to_numpy()[:n].astype(float), torque=e.t.to_numpy()[:n].astype(float),
+        f = e.f.to_numpy()[:n].astype(float)
+        t = e.t.to_numpy()[:n].astype(float)
+        mass = e.mass.to_numpy()[:n].astype(float)
+        v = e.v.to_numpy()[:n].astype(float)
+        w = e.w.to_numpy()[:n].astype(float)
+        if self._kicked:  # device holds half-step velocities: add the closing half kick here, so
+            # that the device state never depends on where a run was split
+            h = 0.5 * self.dt
+            v = v + h * (f / mass[:, None] + np.asarray(self.gravity))
+            w = w + h * t * e.inv_inertia.to_numpy()[:n, None]
+            if e.sleep:
+                still = e.asleep.to_numpy()[:n] == 1
+                v[still] = 0.0
+                w[still] = 0.0
+        return dict(position=e.x.to_numpy()[:n], velocity=v, angular_velocity=w, force=f, torque=t,
                     radius=e.radius.to_numpy()[:n].astype(float), material=e.mat.to_numpy()[:n],
-                    mass=e.mass.to_numpy()[:n].astype(float), charge=self._host["charge"].copy())
+                    mass=mass, charge=self._host["charge"].copy())
 
     def n_asleep(self) -> int:
         """Number of sleeping particles (0 without sleeping)."""
@@ -490,7 +494,7 @@ class Simulation:
         """Everything needed to continue bit for bit: particles, contact history, time, step."""
         self._ensure_ready() if self._engine is None else None
         e, n = self._engine, self.n_particles
-        ck = dict(self.state(), step=self.step, time=self.time, K=e.K,
+        ck = dict(self.state(), step=self.step, time=self.time, K=e.K, kicked=self._kicked,
                   nb=e.nl.nb.to_numpy()[:n], nb_count=e.nl.count.to_numpy()[:n],
                   x_ref=e.x_ref.to_numpy()[:n], xi=e.xi.to_numpy()[:n], xi_w=e.xi_w.to_numpy()[:n],
                   force_raw=e.f.to_numpy()[:n], torque_raw=e.t.to_numpy()[:n],
@@ -533,7 +537,7 @@ class Simulation:
         put(e.vp, ck["velocity_pred"], (3,))
         put(e.w, ck["omega_raw"], (3,))
         self._forces_valid = True
-        self._synced = True
+        self._kicked = bool(ck.get("kicked", True))
 
     def restore(self, ck: dict):
         """Load a :meth:`checkpoint` into this Simulation (same particles, walls and model)."""

@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+LOOSE = 0.22  # solid fraction of the loose supply insertion (random insertion jams near 0.3)
+
 # key: (allowed range lo, hi, unit shown to users)
 RANGES = {
     "vs_mm_s": (1.0, 1000.0, "mm/s"),
@@ -163,7 +165,7 @@ class Layout:
     def of(cls, c: SpreadConfig) -> "Layout":
         R = 0.5 * c.roller_diameter_mm * 1e-3
         gap, H = c.gap_um * 1e-6, c.heap_height_um * 1e-6
-        h_ins = H * 0.58 / 0.25                    # loose insertion height (see build)
+        h_ins = H * 0.58 / LOOSE                   # loose insertion height (see build)
         reach = math.sqrt(max(R * R - (R + gap - min(h_ins, R + gap)) ** 2, 0.0))
         x_h0 = 0.3e-3
         x_c0 = x_h0 - reach - 0.05e-3               # parked clear of the heap while it settles
@@ -196,7 +198,7 @@ def build(c: SpreadConfig, failure_dir="."):
     powder, steel, model = table1_materials(c.cohesion, c.hamaker_scale)
     rng = np.random.default_rng(c.seed)
     psd = _size_distribution(c)
-    loose = 0.22  # well below random insertion's jamming (~0.3 in a thin box)
+    loose = LOOSE
     h_ins = lay.heap_h * 0.58 / loose
     box_vol = c.supply_length_mm * 1e-3 * lay.width * h_ins
     mean_vol = math.pi / 6.0 * psd.moment(3)
@@ -204,11 +206,12 @@ def build(c: SpreadConfig, failure_dir="."):
     diam = psd.sample(n, rng)
     pos, rad = random_packing((lay.x_h0, 0.0, 0.0), (lay.x_f0, lay.width, h_ins), 0.5 * diam, rng,
                               periodic=(False, True, False), allow_fewer=True)
-    # drop spheres that would start inside (or touching) the roller: its lower surface at x is
-    # z_s(x) = gap + R - sqrt(R^2 - (x - x_c0)^2)
-    dx = np.minimum(np.abs(pos[:, 0] - lay.x_c0), lay.R)
-    z_surf = lay.gap + lay.R - np.sqrt(lay.R**2 - dx**2)
-    keep = pos[:, 2] + rad < z_surf - 0.1 * rad
+    # drop spheres that would start inside, touching or above the parked roller: clearance from
+    # the cylinder surface (distance to its axis in x-z minus R) at least 10 % of the radius,
+    # and below the axis (a sphere above the roller would land on it)
+    axis_z = lay.gap + lay.R
+    clear = np.hypot(pos[:, 0] - lay.x_c0, pos[:, 2] - axis_z) - lay.R - rad
+    keep = (clear > 0.1 * rad) & ((pos[:, 2] < axis_z) | (np.abs(pos[:, 0] - lay.x_c0) > lay.R + rad))
     pos, rad = pos[keep], rad[keep]
     vel = np.zeros_like(pos)
     vel[:, 2] = -0.3  # thrown down: the loose heap collapses in ~1 ms
