@@ -1,0 +1,66 @@
+"""Entry point of the benchmark suite: ``python -m benchmarks SUBCOMMAND`` and ``taichi-dem bench SUBCOMMAND``.
+
+Subcommands (one module each): ``throughput`` (settled-bed particle-steps/s, bytes, kernel phases, LIGGGHTS
+side by side), ``accuracy`` (run time against error of binary impacts and the spreading case) and ``stress``
+(stability stress tests, PASS/FAIL).  ``register(subparsers)`` adds ``bench`` to the ``taichi-dem`` CLI.
+Modules are imported lazily, so building the parser imports no Taichi.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib import import_module
+
+SUBCOMMANDS = {
+    "throughput": ("benchmarks.throughput", "particle-steps/s on the settled dense bed (and LIGGGHTS with --peers)"),
+    "accuracy": ("benchmarks.accuracy", "run time against error: binary impacts (and --spread)"),
+    "stress": ("benchmarks.stress", "stability stress tests, PASS/FAIL per case"),
+}
+
+
+def add_subcommands(sub, argv_of=lambda args: None):
+    for name, (mod, help_) in SUBCOMMANDS.items():
+        m = import_module(mod)
+        p = sub.add_parser(name, help=help_, description=(m.__doc__ or "").split("\n\n")[0],
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        m.add_arguments(p)
+        p.set_defaults(func=lambda args, _m=m, _n=name: _m.run(args, getattr(args, "_argv", None) or _argv_after(_n)))
+
+
+def _argv_after(name):
+    """The options after the subcommand name on this process's command line (for the RESULTS.md record)."""
+    a = sys.argv[1:]
+    return a[a.index(name) + 1:] if name in a else []
+
+
+def build_parser(prog="python -m benchmarks") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="bench_command", metavar="SUBCOMMAND")
+    add_subcommands(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    args._argv = argv[1:]
+    return int(args.func(args) or 0)
+
+
+def register(subparsers):
+    """Add ``bench`` to the ``taichi-dem`` command line, forwarding to the same code."""
+    p = subparsers.add_parser("bench", help="benchmarks: throughput, accuracy, stress (source checkout only)",
+                              description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="bench_command", metavar="SUBCOMMAND")
+    add_subcommands(sub)
+
+    def _help(args):
+        p.print_help()
+        return 0
+
+    p.set_defaults(func=_help)
+    # after parsing, the subcommand's own func (set by add_subcommands) has replaced _help

@@ -1,0 +1,100 @@
+"""The benchmark suite (benchmarks/) runs at tiny sizes and writes its CSV; benchmarks themselves never assert.
+
+Each subcommand runs in its own process (``python -m benchmarks ...``, as users run it): the benchmarks
+re-initialise Taichi between cases, which must not reset the session Taichi of the other tests.  The quick,
+test-only settle (``--settle-scale``) is shared by the throughput and stress runs through one output folder.
+"""
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # benchmarks/ is not an installed package
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory):
+    return tmp_path_factory.mktemp("bench_out")
+
+
+def bench(*args, timeout=240):
+    env = dict(os.environ, MPLBACKEND="Agg", TI_LOG_LEVEL="error")
+    proc = subprocess.run([sys.executable, "-m", "benchmarks", *map(str, args)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return proc.stdout
+
+
+def rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_throughput_tiny(out):
+    results = out / "RESULTS.md"
+    text = bench("throughput", "--n", 500, "--steps", 20, "--warmup", 10, "--precision", "f64",
+                 "--variants", "epsd", "--term-variants", "none", "--phase-reps", 2, "--settle-scale", 0.1,
+                 "--peers", "--out", out, "--record", "--results", results)
+    assert "expected duration" in text
+    r = rows(out / "throughput.csv")
+    ours = [x for x in r if x["code"] == "taichi_dem"]
+    assert {x["variant"] for x in ours} == {"epsd", "none"}
+    assert all(x["status"] == "ok" for x in ours), [x["status"] for x in ours]
+    for x in ours:
+        assert float(x["particle_steps_per_s"]) > 0 and float(x["bytes_per_particle"]) > 100
+        assert float(x["t_forces_us"]) > 0 and 0.0 <= float(x["phi_after"]) < 0.75
+    assert (out / "throughput_scaling.png").exists()
+    md = results.read_text()
+    assert md.count("<!-- bench:throughput-cpu:begin -->") == 1 and "Machine:" in md
+
+
+def test_accuracy_two_point_sweep(out):
+    bench("accuracy", "--dt-fractions", "0.1,0.3", "--g-scales", 1, "--precision", "f64", "--ref-fraction", 0.05,
+          "--out", out)
+    r = rows(out / "accuracy_impacts.csv")
+    assert len(r) == 3 * 8  # reference + two dt, eight impact cases each
+    ok = [x for x in r if x["status"] == "ok"]
+    assert len(ok) == len(r)
+    elastic = [x for x in ok if x["case"] == "pw-e1-v1" and x["knob"] == "reference"][0]
+    assert float(elastic["restitution"]) == pytest.approx(1.0, abs=1e-3)
+    assert float(elastic["contact_time"]) == pytest.approx(float(elastic["t_hertz"]), rel=1e-2)
+    assert len(rows(out / "accuracy_knees.csv")) == 8
+    assert (out / "accuracy_pp-e0.11-v1.png").exists()
+
+
+def test_stress_tiny(out):
+    text = bench("stress", "--n", 500, "--settle-scale", 0.1, "--steps", 400, "--chunk", 200,
+                 "--dt-sweep", "0.15", "--dt-past", "3", "--overlaps", "0.05", "--ratio-n", 300, "--ratio-steps", 400,
+                 "--gas-n", 200, "--gas-steps", 800, "--rest-steps", 800,
+                 "--roller-set", "length_mm=0.2,supply_length_mm=0.2,settle_steps=200", "--roller-max-steps", 400,
+                 "--out", out)
+    r = rows(out / "stress.csv")
+    assert {x["case"] for x in r} == {"dt", "overlap", "roller", "cohesion", "ratio", "gas", "rest"}
+    assert all(x["result"] in ("PASS", "FAIL", "INFO") for x in r)
+    assert "crashed" not in {x["figure"] for x in r}, [x["detail"] for x in r if x["figure"] == "crashed"]
+    refusal = [x for x in r if x["setting"] == "dt = 1.01 t_R"][0]
+    assert refusal["result"] == "PASS"  # Simulation refuses dt above critical_dt()
+    assert "PASS" in text or "FAIL" in text
+
+
+def test_cli_registration_and_results_section(tmp_path):
+    from benchmarks import common
+    from benchmarks.cli import build_parser
+    from taichi_dem.cli import build_parser as td_parser
+
+    for name in ("throughput", "accuracy", "stress"):
+        assert build_parser().parse_args([name]).bench_command == name
+    args = td_parser().parse_args(["bench", "stress", "--cases", "gas"])
+    assert args.bench_command == "stress" and callable(args.func)
+    info = {"cpu": "x", "cores": 2, "taichi": "1.7.4", "arch": "x64", "python": "3", "date": "d", "load": "0"}
+    path = tmp_path / "R.md"
+    path.write_text("# Benchmark results\n\nhand-written text\n")
+    for k in range(2):
+        common.update_results("demo", "Demo", f"body {k}", info, "cmd", path)
+    text = path.read_text()
+    assert text.count("bench:demo:begin") == 1 and "body 1" in text and "body 0" not in text
+    assert "hand-written text" in text
