@@ -206,7 +206,7 @@ def _ode_critical_speed(e_star, r_eff, m_eff, damp, f0, w_out):
             return y[0] if t > 1e-12 else 1.0
 
         out.terminal, out.direction = True, -1
-        sol = solve_ivp(rhs, (0, 1e-3), [0.0, v_contact], events=out, rtol=1e-10, atol=1e-20,
+        sol = solve_ivp(rhs, (0, 2e-5), [0.0, v_contact], events=out, rtol=1e-10, atol=1e-20,
                         max_step=2e-9)
         return -sol.y[1, -1] if sol.status == 1 else 0.0
 
