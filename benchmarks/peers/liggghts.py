@@ -323,6 +323,31 @@ def settle_liggghts(n: int, seed: int = 0, *, ranks: int = 2, workdir=None, roll
     return res
 
 
+def cpu_idle_fraction(interval: float = 1.0) -> float:
+    """Fraction of all CPUs idle over ``interval`` seconds (Linux /proc/stat; 1.0 elsewhere)."""
+    def read():
+        with open("/proc/stat") as fh:
+            v = [int(x) for x in fh.readline().split()[1:]]
+        return v[3] + v[4], sum(v)
+
+    try:
+        i0, t0 = read()
+        time.sleep(interval)
+        i1, t1 = read()
+    except OSError:
+        return 1.0
+    return (i1 - i0) / max(t1 - t0, 1)
+
+
+def wait_for_idle(min_idle: float, timeout: float = 300.0) -> float:
+    """On a shared machine: wait (at most ``timeout`` s) until the CPUs are at least ``min_idle`` idle."""
+    t_end = time.monotonic() + timeout
+    idle = cpu_idle_fraction()
+    while idle < min_idle and time.monotonic() < t_end:
+        idle = cpu_idle_fraction()
+    return idle
+
+
 # --------------------------------------------------------------------------------------------- CLI
 def _fmt_row(cells, widths):
     return "  ".join(str(c).rjust(w) for c, w in zip(cells, widths))
@@ -338,6 +363,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeat", type=int, default=1, help="timed runs per setting (the best is reported)")
     ap.add_argument("--settle-ranks", type=int, default=2)
+    ap.add_argument("--min-idle", type=float, default=0.0,
+                    help="shared machine: before each timed run wait (up to 300 s) until this fraction of the CPUs "
+                         "is idle, e.g. 0.85 (default 0: do not wait)")
     ap.add_argument("--csv", default=str(scene.OUT_DIR / "liggghts_bed.csv"))
     args = ap.parse_args(argv)
 
@@ -370,6 +398,8 @@ def main(argv=None) -> int:
                 best = None
                 rates = []
                 for k in range(args.repeat):
+                    if args.min_idle > 0:
+                        wait_for_idle(args.min_idle)
                     wd = scene.OUT_DIR / f"liggghts_N{n}_r{ranks}_{model}"
                     res = run_liggghts(n, ranks, args.steps, settled, wd, rolling=model, skin=skin)
                     rates.append(res["particle_steps_per_s"])
