@@ -14,14 +14,10 @@ import numpy as np
 
 
 def table1_model(rolling="constant_torque"):
-    import taichi_dem as td
+    """Table 1 powder and steel, no cohesion: (powder, steel, ContactModel)."""
+    from .scenes.spreading import table1_materials
 
-    powder = td.Material("PA3200", density=1000.0, shear_modulus=61e6, poisson=0.35)
-    steel = td.Material("steel", density=7800.0, shear_modulus=80e9, poisson=0.30)
-    model = td.ContactModel(rolling=rolling)
-    model.set_pair(powder, powder, restitution=0.11, friction=0.48, rolling_friction=0.24)
-    model.set_pair(powder, steel, restitution=0.52, friction=0.51, rolling_friction=0.15)
-    return powder, steel, model
+    return table1_materials(cohesion=False, model_kw=dict(rolling=rolling))
 
 
 def loose_lattice(n, radius, side, rng, spacing=2.06, layer_spacing=1.45):

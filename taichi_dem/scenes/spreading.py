@@ -138,7 +138,8 @@ def table1_materials(cohesion=True, hamaker_scale=1.0, model_kw=None):
 
     powder = td.Material("PA3200", density=1000.0, shear_modulus=61e6, poisson=0.35)
     steel = td.Material("steel", density=7800.0, shear_modulus=80e9, poisson=0.30)
-    model = td.ContactModel(rolling="constant_torque", vdw_scale=hamaker_scale, **(model_kw or {}))
+    kw = dict(rolling="constant_torque", vdw_scale=hamaker_scale) | dict(model_kw or {})
+    model = td.ContactModel(**kw)
     a_pp, a_pw = (7.21e-20, 9.72e-20) if cohesion else (0.0, 0.0)
     model.set_pair(powder, powder, restitution=0.11, friction=0.48, rolling_friction=0.24, hamaker=a_pp)
     model.set_pair(powder, steel, restitution=0.52, friction=0.51, rolling_friction=0.15, hamaker=a_pw)
