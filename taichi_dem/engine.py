@@ -25,7 +25,7 @@ on any backend.
 import numpy as np
 import taichi as ti
 
-from .contact import CONSTANT_TORQUE, EPSD, NONE
+from .contact import CONSTANT_TORQUE, EPSD
 from .forces.cohesion import coulomb_force, image_force, vdw_force
 from .forces.hertz_mindlin import mindlin_tangential, normal_force
 from .forces.rolling import constant_torque, epsd_torque, rolling_part

@@ -1,7 +1,6 @@
 """Shared set-ups for the engine tests (SI units)."""
 import math
 
-import numpy as np
 
 import taichi_dem as td
 

@@ -1,8 +1,6 @@
 """Sleeping: resting particles stop being integrated and wake when disturbed."""
 import math
 
-import numpy as np
-import pytest
 
 import taichi_dem as td
 from taichi_dem.materials import effective_moduli

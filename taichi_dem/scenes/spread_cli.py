@@ -1,5 +1,4 @@
 """``taichi-dem spread``: one roller pass, flags in the paper's units."""
-import argparse
 import datetime
 import json
 import os

@@ -10,7 +10,6 @@ at absolute step multiples, so a resumed run reproduces the uninterrupted one bi
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 import time

@@ -26,9 +26,7 @@ import hashlib
 import json
 import math
 import os
-import sys
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
