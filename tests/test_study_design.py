@@ -34,9 +34,9 @@ def test_ccd_levels_match_table4_to_printed_digits():
     assert round(75 - 25 * math.sqrt(2), 2) == 39.64 and round(75 + 25 * math.sqrt(2), 2) == 110.36
     assert round(175 - 75 * math.sqrt(2), 2) == 68.93 and round(175 + 75 * math.sqrt(2), 2) == 281.07
     # and the multiset of design points is Table 4's (run order aside)
-    ours = sorted(map(tuple, np.round(d.natural, 2)))
-    theirs = sorted(map(tuple, table[["vs", "d50"]].to_numpy()))
-    assert ours == pytest.approx(theirs)
+    ours = np.array(sorted(map(tuple, np.round(d.natural, 2))))
+    theirs = np.array(sorted(map(tuple, table[["vs", "d50"]].to_numpy())))
+    np.testing.assert_allclose(ours, theirs, rtol=1e-12, atol=1e-9)
 
 
 @pytest.mark.parametrize("k", [2, 3, 4])
