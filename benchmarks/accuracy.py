@@ -126,7 +126,7 @@ def impacts(g_scale, precision, dt_fraction):
     half = 5.0 * 8 * R
     box = td.Box(lo=(-12 * R, -half, -R), hi=(12 * R, half, 14 * R))
     sim = td.Simulation(domain=box, model=m, gravity=(0.0, 0.0, 0.0), dt=dt, precision=precision,
-                        backup_interval=0)
+                        backup_interval=0, failure_dir=str(common.out_dir(None) / "failures"))
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
     idx = []
     for s in spec:
@@ -200,8 +200,8 @@ def add_errors(rows, ref_rows):
     ref = {r["case"]: r for r in ref_rows}
     for r in rows:
         f = ref.get(r["case"])
-        if f is None:
-            continue
+        if f is None or "restitution" not in r or "restitution" not in f:
+            continue  # a run that stopped with an error has no figures
         r["e_ref"], r["t_ref"] = f["restitution"], f["contact_time"]
         r["err_restitution"] = abs(r["restitution"] - f["restitution"]) / f["restitution"]
         r["err_contact_time"] = abs(r["contact_time"] - f["contact_time"]) / f["contact_time"]
