@@ -327,6 +327,14 @@ def _grid_shape(lo, hi, s1, cells_z):
     return nx, ny, nz
 
 
+def _mass_grid(pos, rad, rho, lo, hi, s1, cells_z):
+    """Particle mass per density cell (nx, ny, nz) and the cell volume (m^3)."""
+    nx, ny, nz = _grid_shape(lo, hi, s1, cells_z)
+    mass = _grid_mass(pos, rad, rho, lo, hi, nx, ny, nz)
+    L = hi - lo
+    return mass, L[0] * L[1] * L[2] / (nx * ny * nz)
+
+
 def density_map(position, radius, density, region, cell_size=None, *, cells_z=1, d_min=None, d_max=None,
                 period_y=None):
     """Per-cell apparent density (kg/m^3) of the density grid, for a map plot.
@@ -337,10 +345,8 @@ def density_map(position, radius, density, region, cell_size=None, *, cells_z=1,
     """
     pos, rad, rho, lo, hi = _prepare(position, radius, density, region, period_y)
     s1, _ = default_cell_sizes(rad, cell_size, d_min=d_min, d_max=d_max)
-    nx, ny, nz = _grid_shape(lo, hi, s1, cells_z)
-    mass = _grid_mass(pos, rad, rho, lo, hi, nx, ny, nz)
-    L = hi - lo
-    vcell = L[0] * L[1] * L[2] / (nx * ny * nz)
+    mass, vcell = _mass_grid(pos, rad, rho, lo, hi, s1, cells_z)
+    nx, ny, nz = mass.shape
     return {
         "density": mass / vcell,
         "mass": mass,
@@ -497,10 +503,8 @@ def bed_quality(position, radius, density, region, cell_size=None, *, cells_z=1,
     """
     pos, rad, rho, lo, hi = _prepare(position, radius, density, region, period_y)
     s1, s2 = default_cell_sizes(rad, cell_size, d_min=d_min, d_max=d_max)
-    nx, ny, nz = _grid_shape(lo, hi, s1, cells_z)
-    mass = _grid_mass(pos, rad, rho, lo, hi, nx, ny, nz)
-    L = hi - lo
-    vcell = L[0] * L[1] * L[2] / (nx * ny * nz)
+    mass, vcell = _mass_grid(pos, rad, rho, lo, hi, s1, cells_z)
+    nx, ny, nz = mass.shape
     cell_rho = (mass / vcell).ravel()
     xs, ys, H = _height_map(pos, rad, lo, hi, s2, s2)
     ra_lines, fit = _line_ra(xs, H)
@@ -520,7 +524,7 @@ def bed_quality(position, radius, density, region, cell_size=None, *, cells_z=1,
         "cell_size": (s1, s2),
         "cell_shape": (nx, ny, nz),
         "n_cells": int(nx * ny * nz),
-        "cell_dims": (float(L[0] / nx), float(L[1] / ny), float(L[2] / nz)),
+        "cell_dims": tuple(float((hi[a] - lo[a]) / m) for a, m in enumerate((nx, ny, nz))),
         "profile_shape": (xs.size, ys.size),
         "d_min": 2.0 * float(rad.min()) if d_min is None and rad.size else d_min,
         "d_max": 2.0 * float(rad.max()) if d_max is None and rad.size else d_max,
