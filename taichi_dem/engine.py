@@ -346,6 +346,9 @@ class Engine:
             force = ti.Vector.zero(self.real, 3)
             torque = ti.Vector.zero(self.real, 3)
             zero3 = ti.Vector.zero(self.real, 3)
+            roll_i = ti.cast(0.0, self.real)
+            if ti.static(self.rolling == EPSD):
+                roll_i = 1.0 / inv_ii + m_i * ri * ri  # rolling inertia about the contact point
             for k in range(self.nl.count[i]):
                 j = self.nl.nb[i, k]
                 d = ti.cast(self.nl.min_image(self.x[j] - xi_pos), self.real)
@@ -361,14 +364,19 @@ class Engine:
                         dist = ti.sqrt(dist2)
                         f_coh = vdw_force(self.pair["hamaker"][mi, self.mat[j]], ri * rj / rs, dist - rs,
                                           self.vdw_z0, self.vdw_cutoff, self.vdw_scale)
-                        force += f_coh * (d / dist)  # eq. 11, attractive along n
+                        fv = (f_coh / dist) * d  # eq. 11, attractive along n
+                        force += fv
                         if ti.static(self.half):
-                            self.f[j] -= f_coh * (d / dist)
+                            self.f[j] -= fv
                 if dist2 < rs * rs and dist2 > 0.0:  # coincident centres: no normal, no force
                     dist = ti.sqrt(dist2)
-                    nrm = d / dist
+                    nrm = (1.0 / dist) * d  # one division, not three
                     m_j = self.mass[j]
                     inv_ij = self.inv_inertia[j]
+                    # R* = r_i r_j / (r_i + r_j), m* = m_i m_j / (m_i + m_j) with one shared division
+                    q = 1.0 / (rs * (m_i + m_j))
+                    r_eff = ri * rj * (m_i + m_j) * q
+                    m_eff = m_i * m_j * rs * q
                     vc = (vi - self.v[j]) + (ri * wi + rj * self.w[j]).cross(nrm)
                     if ti.static(self.sleep):
                         if self.asleep[j] == 1 and vc.norm() > 2.0 * self.v_sleep:
@@ -377,11 +385,11 @@ class Engine:
                     inertia_r = ti.cast(0.0, self.real)
                     if ti.static(self.rolling == EPSD):
                         mr = self.mr[i, k]
-                        inertia_r = 1.0 / (1.0 / (1.0 / inv_ii + m_i * ri * ri)
-                                           + 1.0 / (1.0 / inv_ij + m_j * rj * rj))
+                        roll_j = 1.0 / inv_ij + m_j * rj * rj
+                        inertia_r = roll_i * roll_j / (roll_i + roll_j)
                     fc, tt, m_roll, h, mr = self.contact(mi, self.mat[j], nrm, rs - dist, vc,
                                                  (vpi - self.vp[j]).dot(nrm), wi - self.w[j],
-                                                 ri * rj / rs, m_i * m_j / (m_i + m_j), ri,
+                                                 r_eff, m_eff, ri,
                                                  inv_ii + inv_ij, inertia_r, self.xi[i, k], mr, dt,
                                                  hist_dt, f_coh)
                     force += fc

@@ -31,6 +31,7 @@ class NeighborList:
         self.K = int(max_neighbors)
         self.lo = tuple(float(v) for v in lo)
         self.L = tuple(float(h - l) for l, h in zip(lo, hi))
+        self.inv_L = tuple(1.0 / L for L in self.L)
         self.periodic = tuple(bool(p) for p in periodic)
         self.nc = tuple(max(1, int(L // cell_size)) for L in self.L)
         self.h = tuple(L / n for L, n in zip(self.L, self.nc))
@@ -61,7 +62,7 @@ class NeighborList:
     def min_image(self, d):
         for a in ti.static(range(3)):
             if ti.static(self.periodic[a]):
-                d[a] -= self.L[a] * ti.round(d[a] / self.L[a])
+                d[a] -= self.L[a] * ti.round(d[a] * self.inv_L[a])  # multiply: no division per pair
         return d
 
     @ti.func

@@ -53,12 +53,13 @@ def normal_force(e_star, r_eff, m_eff, damp, delta, vn, clamp: ti.template()):
 
 @ti.func
 def project_history(h, n):
-    """Rotate a stored tangential vector into the plane normal to ``n``, keeping its length."""
-    h_old = h.norm()
+    """Rotate a stored tangential vector into the plane normal to ``n``, keeping its length
+    (one sqrt: the length ratio is taken from squared norms)."""
+    h_old2 = h.norm_sqr()
     h_t = h - h.dot(n) * n
-    h_new = h_t.norm()
-    if h_new > 0.0:
-        h_t *= h_old / h_new
+    h_new2 = h_t.norm_sqr()
+    if h_new2 > 0.0:
+        h_t *= ti.sqrt(h_old2 / h_new2)
     return h_t
 
 
@@ -73,8 +74,8 @@ def mindlin_tangential(xi, n, vt, dt, g_star, r_eff, m_eff, damp, delta, mu, f_l
     f_damp = damping_force(damp, s_t, m_eff, vt)
     f_t = -s_t * xi + f_damp
     cap = mu * f_limit
-    f_mag = f_t.norm()
-    if f_mag > cap:
-        f_t *= cap / f_mag
+    f_mag2 = f_t.norm_sqr()
+    if f_mag2 > cap * cap:  # sliding (squared norms: the sqrt only when it slides)
+        f_t *= cap / ti.sqrt(f_mag2)
         xi = -(f_t - f_damp) / s_t  # history rescaled to the sliding force
     return f_t, xi

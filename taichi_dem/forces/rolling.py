@@ -36,12 +36,12 @@ def epsd_torque(m_spring, n, w_roll, dt, mu_r, f_n, r_eff, s_n, inertia_r, eta_r
     """Returns (torque on i, updated spring torque)."""
     k_r = 2.25 * s_n * mu_r * mu_r * r_eff * r_eff
     m_spring = project_history(m_spring, n) - k_r * w_roll * dt
-    cap = mu_r * r_eff * f_n
-    mag = m_spring.norm()
+    cap = ti.max(mu_r * r_eff * f_n, 0.0)  # f_n < 0 only with unclamped damping
+    mag2 = m_spring.norm_sqr()
     m_total = m_spring
-    if mag >= cap:
-        if mag > 0.0:
-            m_spring *= cap / mag
+    if mag2 >= cap * cap:  # plastic: spring torque held at the cap
+        if mag2 > 0.0:
+            m_spring *= cap / ti.sqrt(mag2)
         m_total = m_spring
     else:
         m_total = m_spring - 2.0 * eta_r * ti.sqrt(inertia_r * k_r) * w_roll
