@@ -110,3 +110,10 @@ TABLE5 = [
     (139.166, 90.231, -538.007, 96.921, 41.494),
     (152.929, 66.994, -540.043, 73.241, 42.296),
 ]
+
+
+def threads_case(params: dict, out_dir: str) -> dict:
+    """Reports the CPU-thread cap the worker was started with (TI_CPU_MAX_NUM_THREADS)."""
+    import os
+
+    return {"threads": float(os.environ.get("TI_CPU_MAX_NUM_THREADS", "0"))}

@@ -124,3 +124,13 @@ def test_dask_local_cluster(tmp_path, cases, processes):
     # same numbers as a direct call (seeded noise): the cluster ran the real function
     direct = standin.quadratic_case(cases[0], str(tmp_path))
     assert rep.cases[0].result["apparent_density_kg_m3"] == pytest.approx(direct["apparent_density_kg_m3"])
+
+
+def test_local_pool_workers_share_the_cores(tmp_path, cases, monkeypatch):
+    """Each of the pool's workers gets cpu_count // workers Taichi threads: no oversubscription."""
+    import os
+
+    monkeypatch.delenv("TI_CPU_MAX_NUM_THREADS", raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 4)
+    rep = runner.run_cases(cases[:2], tmp_path, standin.threads_case, workers=2, progress=False)
+    assert [c.result["threads"] for c in rep.cases] == [2.0, 2.0]

@@ -21,6 +21,11 @@ Conventions
       previously failed ones; a failure (an exception in ``simulate``, a non-dict result, or a
       crashed worker) is recorded for that case only and never loses the others.
     * Progress: a rich progress bar with the counts done / running / failed / cached.
+    * Threads: each worker of the local pool gets ``cpu_count // workers`` CPU threads (the
+      ``TI_CPU_MAX_NUM_THREADS`` environment variable, read by ``ti.init``; one already set is
+      kept), so that the workers do not oversubscribe the cores. On a CPU the default spreading
+      case runs as fast on one thread as on two (872 particles: the per-loop start-up cost of a
+      parallel loop dominates), so a pool of one-thread workers is the fastest way to run a study.
     * The local pool uses the ``spawn`` start method (safe with threads and GPU runtimes); a
       script that calls :func:`run_cases` at top level therefore needs the usual
       ``if __name__ == "__main__":`` guard.
@@ -258,6 +263,11 @@ def _execute(simulate: str | Callable, params: dict, out_dir: str) -> dict:
 # --------------------------------------------------------------------------------------------
 # executors
 # --------------------------------------------------------------------------------------------
+def _limit_threads(threads: int):
+    """Pool initializer: cap the CPU threads of the worker's Taichi runtime (unless already set)."""
+    os.environ.setdefault("TI_CPU_MAX_NUM_THREADS", str(int(threads)))
+
+
 @contextlib.contextmanager
 def open_executor(scheduler: str | None = None, workers: int | None = None, mp_context: str = "spawn"):
     """Yield ``(executor, description)``: a Dask ``Client(scheduler).get_executor(pure=False)`` when
@@ -276,9 +286,11 @@ def open_executor(scheduler: str | None = None, workers: int | None = None, mp_c
             client.close()
     else:
         n = workers or max(1, (os.cpu_count() or 1))
-        ex = cf.ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context(mp_context))
+        threads = max(1, (os.cpu_count() or 1) // n)
+        ex = cf.ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context(mp_context),
+                                    initializer=_limit_threads, initargs=(threads,))
         try:
-            yield ex, f"process pool ({n} workers, {mp_context})"
+            yield ex, f"process pool ({n} workers x {threads} threads, {mp_context})"
         except BaseException:
             ex.shutdown(wait=False, cancel_futures=True)  # e.g. Ctrl-C: do not wait for running cases
             raise
