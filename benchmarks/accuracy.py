@@ -55,6 +55,8 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--spread-precision", default="f64,f32")
     p.add_argument("--spread-set", default="", help="SpreadConfig overrides, key=value,... (e.g. length_mm=0.3)")
     p.add_argument("--no-impacts", action="store_true", help="skip the binary impacts (with --spread)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="spreading cases run in parallel on a local pool of one-thread workers (default: CPU count)")
     p.add_argument("--out", default=None)
     p.add_argument("--record", action="store_true")
     p.add_argument("--results", default=None)
@@ -289,34 +291,38 @@ def parse_overrides(text):
 
 
 def spread_sweep(args, out, log=print):
+    """Each (precision, dt) is one spreading case, run through the study layer's case runner (a local pool
+    of one-thread workers; finished cases are kept under accuracy_spread/cases and not rerun)."""
     import dataclasses
 
-    from taichi_dem.scenes.spread_run import run_spread
     from taichi_dem.scenes.spreading import SpreadConfig
+    from taichi_dem.study import runner
 
     base = parse_overrides(args.spread_set)
     folder = out / "accuracy_spread"
-    rows = []
     todo = [(prec, f) for prec in _list(args.spread_precision) for f in _floats(args.spread_dt)]
     ref_key = ("f64", min(_floats(args.spread_dt)))
     todo.sort(key=lambda t: t != ref_key)  # reference first
+    names = {fl.name for fl in dataclasses.fields(SpreadConfig)}
+    params = []
     for prec, f in todo:
+        kw = dict(base, precision=prec, dt_fraction=f, frames=0, checkpoint_interval=0,
+                  cache_dir=str(folder / "supply_cache"), arch=args.arch)
+        c = SpreadConfig(**{k: v for k, v in kw.items() if k in names}).validate()
+        params.append({k: v for k, v in c.to_dict().items() if v is not None})
+    rep = runner.run_cases(params, folder / "cases", runner.SPREAD_CASE, workers=getattr(args, "workers", None),
+                           progress=False, description="spread dt sweep")
+    rows = []
+    for (prec, f), case in zip(todo, rep.cases):
         tag = f"{prec}_dt{f:g}"
         row = dict(case="spread", knob=f"dt, {prec}", precision=prec, dt_fraction=f, status="ok")
-        try:
-            kw = dict(base, precision=prec, dt_fraction=f, frames=0, checkpoint_interval=0,
-                      cache_dir=str(folder / "supply_cache"), arch=args.arch)
-            names = {fl.name for fl in dataclasses.fields(SpreadConfig)}
-            c = SpreadConfig(**{k: v for k, v in kw.items() if k in names}).validate()
-            common.init_taichi(args.arch)
-            t0 = time.perf_counter()
-            m = run_spread(c, str(folder / tag), progress=False, init_taichi=False)
+        m = case.result
+        if m is None:
+            row["status"] = f"error: {str(case.error).splitlines()[0][:200] if case.error else case.status}"
+        else:
             row.update({k: m.get(k) for k in SPREAD_METRICS}, coverage=m.get("coverage"),
                        n_particles=m.get("n_particles"), steps=m.get("steps"), dt=m.get("dt_s"),
-                       wall_s=time.perf_counter() - t0, pass_wall_s=m.get("pass_wall_time_s"))
-        except Exception as exc:
-            row["status"] = f"error: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
-            log(traceback.format_exc(limit=3))
+                       wall_s=m.get("wall_time_s"), pass_wall_s=m.get("pass_wall_time_s"))
         rows.append(row)
         log(f"  spread {tag}: density {common.fmt(row.get('apparent_density_kg_m3'), '.1f')} kg/m3, "
             f"std {common.fmt(row.get('density_std_kg_m3'), '.2f')}, "

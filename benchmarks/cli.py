@@ -1,8 +1,9 @@
 """Entry point of the benchmark suite: ``python -m benchmarks SUBCOMMAND`` and ``taichi-dem bench SUBCOMMAND``.
 
 Subcommands (one module each): ``throughput`` (settled-bed particle-steps/s, bytes, kernel phases, LIGGGHTS
-side by side), ``accuracy`` (run time against error of binary impacts and the spreading case) and ``stress``
-(stability stress tests, PASS/FAIL).  ``register(subparsers)`` adds ``bench`` to the ``taichi-dem`` CLI.
+side by side), ``accuracy`` (run time against error of binary impacts and the spreading case), ``stress``
+(stability stress tests, PASS/FAIL) and ``sleep`` (spreading indices with and without sleeping, over seeds).
+``register(subparsers)`` adds ``bench`` to the ``taichi-dem`` CLI.
 Modules are imported lazily, so building the parser imports no Taichi.
 """
 from __future__ import annotations
@@ -15,6 +16,7 @@ SUBCOMMANDS = {
     "throughput": ("benchmarks.throughput", "particle-steps/s on the settled dense bed (and LIGGGHTS with --peers)"),
     "accuracy": ("benchmarks.accuracy", "run time against error: binary impacts (and --spread)"),
     "stress": ("benchmarks.stress", "stability stress tests, PASS/FAIL per case"),
+    "sleep": ("benchmarks.sleep", "spreading indices with and without sleeping, paired over seeds"),
 }
 
 
@@ -53,7 +55,7 @@ def main(argv=None) -> int:
 
 def register(subparsers):
     """Add ``bench`` to the ``taichi-dem`` command line, forwarding to the same code."""
-    p = subparsers.add_parser("bench", help="benchmarks: throughput, accuracy, stress (source checkout only)",
+    p = subparsers.add_parser("bench", help="benchmarks: throughput, accuracy, stress, sleep (source checkout only)",
                               description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="bench_command", metavar="SUBCOMMAND")
     add_subcommands(sub)

@@ -178,6 +178,7 @@ def run_case(n, prec, variant, settled, args, log=print) -> dict:
         common.init_taichi(args.arch)
         sim = bed.simulation(settled, precision=prec, rolling=variant["rolling"], vdw=variant["vdw"],
                              charges=variant["charges"], sleep=variant["sleep"], half=variant["half"],
+                             colored=variant.get("colored", False),
                              vdw_scale=args.vdw_scale)
         with common.Stopwatch() as sw:
             sim.run(steps=args.warmup)

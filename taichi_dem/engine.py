@@ -16,10 +16,18 @@ step with the half-step velocity, i.e. by the displacement the positions really 
 ``vp``. The device always holds half-step velocities: ``Simulation.state()`` adds the closing
 half kick on the host, so splitting a run into pieces never changes the trajectory.
 
-Forces are gathered: each particle sums its own contacts from a full Verlet list, without float
-atomics. Both sides of a pair evaluate the same expressions on exactly negated inputs, so the
-pair forces cancel bit for bit (momentum is conserved to round-off) and a run is reproducible
-on any backend.
+Pair lists (``Simulation(pair_list=...)``):
+
+* "full" (gather): each particle sums its own contacts from a full Verlet list, without float
+  atomics. Both sides of a pair evaluate the same expressions on exactly negated inputs, so the
+  pair forces cancel bit for bit (momentum is conserved to round-off) and a run is reproducible
+  on any backend.
+* "half": each pair once (row of the lower index), both particles updated with float atomics;
+  the sums are order-dependent on a GPU.
+* "colored": each pair once, without atomics: the particles are grouped in slabs one list range
+  thick and the slabs of one colour (index mod 3) run in parallel, one colour after the other,
+  so no two running tasks update the same particle. Deterministic on any number of threads;
+  meant for CPUs (a GPU wants more parallelism than slabs give).
 """
 
 import numpy as np
@@ -33,6 +41,7 @@ from .neighbor import NeighborList
 from .walls import wall_geometry
 
 REBUILD, NAN, LEFT_DOMAIN = 1, 2, 4
+SPREAD = 1024  # loop iterations per slab in the coloured force loop (see compute_forces)
 
 
 @ti.func
@@ -50,7 +59,7 @@ def not_finite(x):
 class Engine:
     def __init__(self, capacity, n_materials, pair_table, model, domain, walls, wall_packed,
                  real, gravity, skin, max_neighbors, cell_size, vdw_cutoff=0.0, coulomb_cutoff=0.0,
-                 max_far_neighbors=0, sleep=None, half_list=False):
+                 max_far_neighbors=0, sleep=None, half_list=False, colored=False):
         """``vdw_cutoff`` > 0 compiles the van der Waals term in, ``coulomb_cutoff`` > 0 the charges
         (and the image charges on conducting walls); 0 leaves them out of the kernels.
         ``sleep``: None, or a :class:`~taichi_dem.simulation.Sleep` (compiled in only then)."""
@@ -78,7 +87,8 @@ class Engine:
         # walls that may move (a roller, or a plane given a velocity) can wake sleeping particles
         self.wall_moving = tuple(w.kind != 0 or bool(np.any(np.asarray(getattr(w, "velocity", 0.0)) != 0))
                                  for w in walls)
-        self.half = bool(half_list)
+        self.half = bool(half_list) or bool(colored)
+        self.colored = bool(colored)
         self.sleep = sleep is not None
         if self.sleep:
             self.v_sleep = float(sleep.speed)
@@ -132,7 +142,7 @@ class Engine:
         self.nl = NeighborList(cap, self.K, domain.lo, domain.hi, domain.periodic, cell_size,
                                contact_extra=self.vdw_cutoff,
                                far_range=self.coulomb_cutoff + self.skin if self.coulomb else 0.0,
-                               max_far=max_far_neighbors, half=self.half)
+                               max_far=max_far_neighbors, half=self.half, colored=self.colored)
 
     def set_wall(self, k, pk, mat_id):
         self.w_origin[k] = pk["origin"]
@@ -267,7 +277,13 @@ class Engine:
         code = self.nl.build(n, self.x, self.radius, self.skin)
         if code == 0:
             self.remap_history(n)
+            self.sort_slabs(n)
         return code
+
+    def sort_slabs(self, n: int):
+        """Regroup the particles by slab (coloured half list only); also after a restore."""
+        if self.colored:
+            self.nl.sort_slabs(n, self.x_ref)
 
     @ti.kernel
     def remap_history(self, n: ti.i32):
@@ -328,130 +344,160 @@ class Engine:
     @ti.kernel
     def compute_forces(self, n: ti.i32, t: ti.f64, dt_: ti.f64, hist_dt_: ti.f64):
         """Forces and torques at time t; contact history advances by hist_dt (0 when forces
-        are only re-evaluated, e.g. at start-up, so history is never advanced twice)."""
+        are only re-evaluated, e.g. at start-up, so history is never advanced twice).
+
+        Coloured half list: the particles are grouped in slabs (see :class:`NeighborList`) and
+        the slabs of one colour (slab index mod 3) run in parallel, one colour after the other;
+        a particle's partners lie in its own or the two adjacent slabs, so no two tasks running
+        together write the same particle and the updates need no atomics."""
         dt = ti.cast(dt_, self.real)
         hist_dt = ti.cast(hist_dt_, self.real)
-        for i in range(n):
-            if ti.static(self.sleep and not self.half):
-                if self.asleep[i] == 1:
-                    continue  # frozen: keeps the force it had when it fell asleep
-            xi_pos = self.x[i]
-            ri = self.radius[i]
-            mi = self.mat[i]
-            vi = self.v[i]
-            vpi = self.vp[i]
-            wi = self.w[i]
-            m_i = self.mass[i]
-            inv_ii = self.inv_inertia[i]
-            force = ti.Vector.zero(self.real, 3)
-            torque = ti.Vector.zero(self.real, 3)
-            zero3 = ti.Vector.zero(self.real, 3)
-            roll_i = ti.cast(0.0, self.real)
-            if ti.static(self.rolling == EPSD):
-                roll_i = 1.0 / inv_ii + m_i * ri * ri  # rolling inertia about the contact point
-            for k in range(self.nl.count[i]):
-                j = self.nl.nb[i, k]
-                d = ti.cast(self.nl.min_image(self.x[j] - xi_pos), self.real)
-                rj = self.radius[j]
-                rs = ri + rj
-                dist2 = d.norm_sqr()
-                reach = rs
-                if ti.static(self.vdw):
-                    reach = rs + self.vdw_cutoff
-                f_coh = ti.cast(0.0, self.real)
-                if ti.static(self.vdw):
-                    if dist2 < reach * reach and dist2 > 0.0:
-                        dist = ti.sqrt(dist2)
-                        f_coh = vdw_force(self.pair["hamaker"][mi, self.mat[j]], ri * rj / rs, dist - rs,
-                                          self.vdw_z0, self.vdw_cutoff, self.vdw_scale)
-                        fv = (f_coh / dist) * d  # eq. 11, attractive along n
-                        force += fv
-                        if ti.static(self.half):
-                            self.f[j] -= fv
-                if dist2 < rs * rs and dist2 > 0.0:  # coincident centres: no normal, no force
+        if ti.static(self.colored):
+            for colour in ti.static(range(3)):
+                # Taichi's CPU backend hands each thread blocks of 512-1024 loop iterations, so a
+                # loop over a few slabs would run on one thread: iterate SPREAD times per slab and
+                # let the first iteration of each stride do the slab's work.
+                for it in range(ti.static(self.nl.slabs_of_colour(colour) * SPREAD)):
+                    if it % SPREAD == 0:
+                        s = colour + 3 * (it // SPREAD)
+                        for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
+                            self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
+        else:
+            for i in range(n):
+                if ti.static(self.sleep and not self.half):
+                    if self.asleep[i] != 1:  # a sleeping particle keeps the force it fell asleep with
+                        self.particle_forces(i, t, dt, hist_dt)
+                else:
+                    self.particle_forces(i, t, dt, hist_dt)
+
+    @ti.func
+    def scatter(self, fld: ti.template(), j, value):
+        """fld[j] += value in the half-list modes: atomic, or a plain update when slabs are coloured."""
+        if ti.static(self.colored):
+            fld[j] = fld[j] + value  # no other running task owns j (slab colouring)
+        else:
+            fld[j] += value  # atomic add
+
+    @ti.func
+    def particle_forces(self, i, t, dt, hist_dt):
+        """All contacts, cohesion and charges of particle i (its whole row of the list), and its walls."""
+        xi_pos = self.x[i]
+        ri = self.radius[i]
+        mi = self.mat[i]
+        vi = self.v[i]
+        vpi = self.vp[i]
+        wi = self.w[i]
+        m_i = self.mass[i]
+        inv_ii = self.inv_inertia[i]
+        force = ti.Vector.zero(self.real, 3)
+        torque = ti.Vector.zero(self.real, 3)
+        zero3 = ti.Vector.zero(self.real, 3)
+        roll_i = ti.cast(0.0, self.real)
+        if ti.static(self.rolling == EPSD):
+            roll_i = 1.0 / inv_ii + m_i * ri * ri  # rolling inertia about the contact point
+        for k in range(self.nl.count[i]):
+            j = self.nl.nb[i, k]
+            d = ti.cast(self.nl.min_image(self.x[j] - xi_pos), self.real)
+            rj = self.radius[j]
+            rs = ri + rj
+            dist2 = d.norm_sqr()
+            reach = rs
+            if ti.static(self.vdw):
+                reach = rs + self.vdw_cutoff
+            f_coh = ti.cast(0.0, self.real)
+            if ti.static(self.vdw):
+                if dist2 < reach * reach and dist2 > 0.0:
                     dist = ti.sqrt(dist2)
-                    nrm = (1.0 / dist) * d  # one division, not three
-                    m_j = self.mass[j]
-                    inv_ij = self.inv_inertia[j]
-                    # R* = r_i r_j / (r_i + r_j), m* = m_i m_j / (m_i + m_j) with one shared division
-                    q = 1.0 / (rs * (m_i + m_j))
-                    r_eff = ri * rj * (m_i + m_j) * q
-                    m_eff = m_i * m_j * rs * q
-                    vc = (vi - self.v[j]) + (ri * wi + rj * self.w[j]).cross(nrm)
-                    if ti.static(self.sleep):
-                        if self.asleep[j] == 1 and vc.norm() > 2.0 * self.v_sleep:
-                            self.asleep[j] = 2  # a moving partner wakes it (next step)
-                    mr = zero3
-                    inertia_r = ti.cast(0.0, self.real)
-                    if ti.static(self.rolling == EPSD):
-                        mr = self.mr[i, k]
-                        roll_j = 1.0 / inv_ij + m_j * rj * rj
-                        inertia_r = roll_i * roll_j / (roll_i + roll_j)
-                    fc, tt, m_roll, h, mr = self.contact(mi, self.mat[j], nrm, rs - dist, vc,
-                                                 (vpi - self.vp[j]).dot(nrm), wi - self.w[j],
-                                                 r_eff, m_eff, ri,
-                                                 inv_ii + inv_ij, inertia_r, self.xi[i, k], mr, dt,
-                                                 hist_dt, f_coh)
-                    force += fc
-                    torque += ri * tt + m_roll
+                    f_coh = vdw_force(self.pair["hamaker"][mi, self.mat[j]], ri * rj / rs, dist - rs,
+                                      self.vdw_z0, self.vdw_cutoff, self.vdw_scale)
+                    fv = (f_coh / dist) * d  # eq. 11, attractive along n
+                    force += fv
                     if ti.static(self.half):
-                        self.f[j] -= fc
-                        self.t[j] += rj * tt - m_roll
-                    self.xi[i, k] = h
-                    if ti.static(self.rolling == EPSD):
-                        self.mr[i, k] = mr
-                else:
-                    self.xi[i, k] = zero3
-                    if ti.static(self.rolling == EPSD):
-                        self.mr[i, k] = zero3
-            if ti.static(self.coulomb):
-                qi = self.charge[i]
-                for k in range(self.nl.count_far[i]):
-                    j = self.nl.nb_far[i, k]
-                    d = ti.cast(self.nl.min_image(self.x[j] - xi_pos), self.real)
-                    dist = d.norm()
-                    if dist < self.coulomb_cutoff and dist > 0.0:
-                        fq = coulomb_force(qi * self.charge[j], dist, ri + self.radius[j]) * (d / dist)  # eq. 13
-                        force += fq
-                        if ti.static(self.half):
-                            self.f[j] -= fq
-            for w in ti.static(range(self.n_walls)):
-                h, nw, vs, ws = wall_geometry(self.wall_kinds[w], self.w_origin[w], self.w_axis[w],
-                                              self.w_radius[w], self.w_vel[w], self.w_omega[w],
-                                              xi_pos, t)
-                delta = ri - ti.cast(h, self.real)
-                f_coh_w = ti.cast(0.0, self.real)
-                if ti.static(self.vdw):
-                    f_coh_w = vdw_force(self.pair["hamaker"][mi, self.w_mat[w]], ri, -delta, self.vdw_z0,
-                                        self.vdw_cutoff, self.vdw_scale)
-                    force += f_coh_w * ti.cast(nw, self.real)  # eq. 12
-                if ti.static(self.coulomb and self.wall_conducting[w]):
-                    if h < self.coulomb_cutoff:
-                        force += image_force(self.charge[i], ti.cast(h, self.real), ri) * ti.cast(nw, self.real)  # eq. 14
-                if delta > 0.0:
-                    nrm = ti.cast(nw, self.real)
-                    vc = (vi - ti.cast(vs, self.real)) + (ri * wi).cross(nrm)
-                    mr = zero3
-                    inertia_r = ti.cast(0.0, self.real)
-                    if ti.static(self.rolling == EPSD):
-                        mr = self.mr_w[i, w]
-                        inertia_r = 1.0 / inv_ii + m_i * ri * ri
-                    fc, tt, m_roll, hist, mr = self.contact(mi, self.w_mat[w], nrm, delta, vc,
-                                                    (vpi - ti.cast(vs, self.real)).dot(nrm),
-                                                    wi - ti.cast(ws, self.real), ri, m_i, ri, inv_ii,
-                                                    inertia_r, self.xi_w[i, w], mr, dt, hist_dt, f_coh_w)
-                    force += fc
-                    torque += ri * tt + m_roll
-                    self.xi_w[i, w] = hist
-                    if ti.static(self.rolling == EPSD):
-                        self.mr_w[i, w] = mr
-                else:
-                    self.xi_w[i, w] = zero3
-                    if ti.static(self.rolling == EPSD):
-                        self.mr_w[i, w] = zero3
-            if ti.static(self.half):
-                self.f[i] += force
-                self.t[i] += torque
+                        self.scatter(self.f, j, -fv)
+            if dist2 < rs * rs and dist2 > 0.0:  # coincident centres: no normal, no force
+                dist = ti.sqrt(dist2)
+                nrm = (1.0 / dist) * d  # one division, not three
+                m_j = self.mass[j]
+                inv_ij = self.inv_inertia[j]
+                # R* = r_i r_j / (r_i + r_j), m* = m_i m_j / (m_i + m_j) with one shared division
+                q = 1.0 / (rs * (m_i + m_j))
+                r_eff = ri * rj * (m_i + m_j) * q
+                m_eff = m_i * m_j * rs * q
+                vc = (vi - self.v[j]) + (ri * wi + rj * self.w[j]).cross(nrm)
+                if ti.static(self.sleep):
+                    if self.asleep[j] == 1 and vc.norm() > 2.0 * self.v_sleep:
+                        self.asleep[j] = 2  # a moving partner wakes it (next step)
+                mr = zero3
+                inertia_r = ti.cast(0.0, self.real)
+                if ti.static(self.rolling == EPSD):
+                    mr = self.mr[i, k]
+                    roll_j = 1.0 / inv_ij + m_j * rj * rj
+                    inertia_r = roll_i * roll_j / (roll_i + roll_j)
+                fc, tt, m_roll, h, mr = self.contact(mi, self.mat[j], nrm, rs - dist, vc,
+                                             (vpi - self.vp[j]).dot(nrm), wi - self.w[j],
+                                             r_eff, m_eff, ri,
+                                             inv_ii + inv_ij, inertia_r, self.xi[i, k], mr, dt,
+                                             hist_dt, f_coh)
+                force += fc
+                torque += ri * tt + m_roll
+                if ti.static(self.half):
+                    self.scatter(self.f, j, -fc)
+                    self.scatter(self.t, j, rj * tt - m_roll)
+                self.xi[i, k] = h
+                if ti.static(self.rolling == EPSD):
+                    self.mr[i, k] = mr
             else:
-                self.f[i] = force
-                self.t[i] = torque
+                self.xi[i, k] = zero3
+                if ti.static(self.rolling == EPSD):
+                    self.mr[i, k] = zero3
+        if ti.static(self.coulomb):
+            qi = self.charge[i]
+            for k in range(self.nl.count_far[i]):
+                j = self.nl.nb_far[i, k]
+                d = ti.cast(self.nl.min_image(self.x[j] - xi_pos), self.real)
+                dist = d.norm()
+                if dist < self.coulomb_cutoff and dist > 0.0:
+                    fq = coulomb_force(qi * self.charge[j], dist, ri + self.radius[j]) * (d / dist)  # eq. 13
+                    force += fq
+                    if ti.static(self.half):
+                        self.scatter(self.f, j, -fq)
+        for w in ti.static(range(self.n_walls)):
+            h, nw, vs, ws = wall_geometry(self.wall_kinds[w], self.w_origin[w], self.w_axis[w],
+                                          self.w_radius[w], self.w_vel[w], self.w_omega[w],
+                                          xi_pos, t)
+            delta = ri - ti.cast(h, self.real)
+            f_coh_w = ti.cast(0.0, self.real)
+            if ti.static(self.vdw):
+                f_coh_w = vdw_force(self.pair["hamaker"][mi, self.w_mat[w]], ri, -delta, self.vdw_z0,
+                                    self.vdw_cutoff, self.vdw_scale)
+                force += f_coh_w * ti.cast(nw, self.real)  # eq. 12
+            if ti.static(self.coulomb and self.wall_conducting[w]):
+                if h < self.coulomb_cutoff:
+                    force += image_force(self.charge[i], ti.cast(h, self.real), ri) * ti.cast(nw, self.real)  # eq. 14
+            if delta > 0.0:
+                nrm = ti.cast(nw, self.real)
+                vc = (vi - ti.cast(vs, self.real)) + (ri * wi).cross(nrm)
+                mr = zero3
+                inertia_r = ti.cast(0.0, self.real)
+                if ti.static(self.rolling == EPSD):
+                    mr = self.mr_w[i, w]
+                    inertia_r = 1.0 / inv_ii + m_i * ri * ri
+                fc, tt, m_roll, hist, mr = self.contact(mi, self.w_mat[w], nrm, delta, vc,
+                                                (vpi - ti.cast(vs, self.real)).dot(nrm),
+                                                wi - ti.cast(ws, self.real), ri, m_i, ri, inv_ii,
+                                                inertia_r, self.xi_w[i, w], mr, dt, hist_dt, f_coh_w)
+                force += fc
+                torque += ri * tt + m_roll
+                self.xi_w[i, w] = hist
+                if ti.static(self.rolling == EPSD):
+                    self.mr_w[i, w] = mr
+            else:
+                self.xi_w[i, w] = zero3
+                if ti.static(self.rolling == EPSD):
+                    self.mr_w[i, w] = zero3
+        if ti.static(self.half):
+            self.scatter(self.f, i, force)
+            self.scatter(self.t, i, torque)
+        else:
+            self.f[i] = force
+            self.t[i] = torque

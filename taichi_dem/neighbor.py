@@ -24,9 +24,10 @@ OVERFLOW = 8  # error bit returned by build()
 class NeighborList:
     def __init__(self, capacity: int, max_neighbors: int, lo, hi, periodic, cell_size: float,
                  contact_extra: float = 0.0, far_range: float = 0.0, max_far: int = 0,
-                 half: bool = False):
+                 half: bool = False, colored: bool = False):
         """``contact_extra``: gap added to r_i + r_j + skin (the vdW cutoff); ``far_range`` > 0 also
-        builds a second, history-free list of all j with |x_j - x_i| < far_range (charges)."""
+        builds a second, history-free list of all j with |x_j - x_i| < far_range (charges).
+        ``colored`` (with ``half``): also group the particles in slabs for the coloured force loop."""
         self.capacity = int(capacity)
         self.K = int(max_neighbors)
         self.lo = tuple(float(v) for v in lo)
@@ -52,8 +53,56 @@ class NeighborList:
         if self.far:
             self.nb_far = ti.field(ti.i32, shape=(self.capacity, self.K_far))
             self.count_far = ti.field(ti.i32, shape=self.capacity)
+        self.colored = bool(colored)
+        if self.colored:
+            self._init_slabs(cell_size)
         self.overflow_particle = ti.field(ti.i32, shape=())
         self.overflow_count = ti.field(ti.i32, shape=())
+
+    def _init_slabs(self, cell_size):
+        """Slabs across the axis with the most cells, each at least one cell (the list range) thick,
+        so every partner of a particle in slab s is in slab s - 1, s or s + 1 (positions at the last
+        build). A periodic axis gets a multiple of 3 slabs, so the slabs of one colour (s mod 3)
+        never touch across the periodic seam either; fewer than 3 cells give one slab (serial)."""
+        counts = [max(1, int(L // cell_size)) for L in self.L]
+        best = (0, 1)
+        for a, c in enumerate(counts):
+            m = (c // 3) * 3 if self.periodic[a] else c
+            if m >= 3 and m > best[1]:
+                best = (a, m)
+        self.slab_axis, self.n_slabs = best
+        self.slab_w = self.L[self.slab_axis] / self.n_slabs
+        self.slab_start = ti.field(ti.i32, shape=self.n_slabs + 1)
+        self.slab_fill = ti.field(ti.i32, shape=self.n_slabs)
+        self.slab_of = ti.field(ti.i32, shape=self.capacity)
+        self.slab_ids = ti.field(ti.i32, shape=self.capacity)
+
+    def slabs_of_colour(self, colour: int) -> int:
+        """Number of slabs s < n_slabs with s % 3 == colour (a compile-time constant)."""
+        return len(range(colour, self.n_slabs, 3))
+
+    @ti.kernel
+    def sort_slabs(self, n: ti.i32, x_ref: ti.template()):
+        """Counting sort of the particles by slab of their build-time position ``x_ref``
+        (serial scan and stable scatter: particle order inside a slab, deterministic)."""
+        a = ti.static(self.slab_axis)
+        for s in range(self.n_slabs):
+            self.slab_fill[s] = 0
+        for i in range(n):
+            s = ti.min(ti.max(int(ti.floor((x_ref[i][a] - self.lo[a]) / self.slab_w)), 0), self.n_slabs - 1)
+            self.slab_of[i] = s
+            ti.atomic_add(self.slab_fill[s], 1)
+        ti.loop_config(serialize=True)
+        for s in range(self.n_slabs):
+            if s == 0:
+                self.slab_start[0] = 0
+            self.slab_start[s + 1] = self.slab_start[s] + self.slab_fill[s]
+            self.slab_fill[s] = 0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            s = self.slab_of[i]
+            self.slab_ids[self.slab_start[s] + self.slab_fill[s]] = i
+            self.slab_fill[s] += 1
 
     def bytes_per_particle(self) -> float:
         return (4 * (2 + 2 * self.K + 2)) + 8.0 * self.n_cells / max(self.capacity, 1)

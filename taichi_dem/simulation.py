@@ -33,6 +33,10 @@ from .materials import Material, rayleigh_time
 from .neighbor import OVERFLOW
 
 DEFAULT_DT_FRACTION = 0.15
+#: "full": gather over a full list (each pair evaluated twice, no atomics, pair forces cancel bit
+#: for bit); "half": half list, both particles updated with float atomics (order-dependent sums on
+#: a GPU); "colored": half list without atomics, slabs of one colour run in parallel (deterministic)
+PAIR_LISTS = ("full", "half", "colored")
 DEFAULT_SKIN_FRACTION = 0.2   # skin = 0.2 r_max (0.1 d_max)
 COULOMB_CUTOFF_DIAMETERS = 3.0  # default Coulomb cutoff, in largest diameters (centre distance)
 PARTICLE_KEYS = ("position", "velocity", "angular_velocity", "force", "torque", "radius",
@@ -115,8 +119,9 @@ class Simulation:
         if sleep is not None and not isinstance(sleep, Sleep):
             raise ValueError("Simulation: sleep must be None or a taichi_dem.simulation.Sleep")
         self.sleep = sleep
-        if pair_list not in ("full", "half"):
-            raise ValueError(f"Simulation: pair_list must be 'full' or 'half', got {pair_list!r}")
+        if pair_list not in PAIR_LISTS:
+            raise ValueError(f"Simulation: pair_list must be one of {', '.join(map(repr, PAIR_LISTS))}, "
+                             f"got {pair_list!r}")
         self.pair_list = pair_list
         self._capacity_user = capacity
         self.backup_interval = int(backup_interval)
@@ -292,7 +297,8 @@ class Simulation:
         self._engine = Engine(cap, len(self.model.materials), self.model.pair_table(), self.model,
                               self.domain, self.walls, packed, self.real, self.gravity, skin, k, cell,
                               vdw_cutoff=self.vdw_cutoff(), coulomb_cutoff=qc, max_far_neighbors=k_far,
-                              sleep=self.sleep, half_list=self.pair_list == "half")
+                              sleep=self.sleep, half_list=self.pair_list == "half",
+                              colored=self.pair_list == "colored")
         self._engine_stale = False
         self._push_state()
         if old is not None:
@@ -536,6 +542,7 @@ class Simulation:
         put(e.v, ck["velocity_raw"], (3,))
         put(e.vp, ck["velocity_pred"], (3,))
         put(e.w, ck["omega_raw"], (3,))
+        e.sort_slabs(n)
         self._forces_valid = True
         self._kicked = bool(ck.get("kicked", True))
 

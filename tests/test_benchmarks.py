@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,3 +99,48 @@ def test_cli_registration_and_results_section(tmp_path):
     text = path.read_text()
     assert text.count("bench:demo:begin") == 1 and "body 1" in text and "body 0" not in text
     assert "hand-written text" in text
+
+
+def test_sleep_analysis_verdicts():
+    """Paired differences: a 0.1 % offset with 0.05 % scatter is "within 1 %", a 5 % one "differs",
+    a 0.1 % offset under 10 % scatter is "not resolved"."""
+    from benchmarks import sleep
+
+    rng = np.random.default_rng(1)
+
+    def metrics(d, r, c):
+        return {"apparent_density_kg_m3": d, "density_std_kg_m3": 30.0, "roughness_um": r, "coverage": c,
+                "pass_wall_time_s": 10.0}
+
+    res = []
+    for s in range(8):
+        base = 300.0 * (1 + 0.1 * rng.standard_normal())
+        res.append((s, False, metrics(base, 30.0, 0.9)))
+        res.append((s, True, metrics(base * (1.001 + 0.0005 * rng.standard_normal()), 31.5 + 0.01 * s,
+                                     0.9 * (1.001 + 0.1 * rng.standard_normal()))))
+    rows_, timing = sleep.analyse(res)
+    verdict = {r["index"]: r["verdict"] for r in rows_}
+    assert verdict == {"density": "within 1 %", "density std": "within 1 %", "Ra": "differs",
+                       "coverage": "not resolved"}
+    assert timing["pairs"] == 8 and timing["speedup"] == pytest.approx(1.0)
+
+
+def test_sleep_tiny(out):
+    tiny = ("vs_mm_s=300,roller_diameter_mm=4,length_mm=0.3,supply_length_mm=0.5,heap_height_um=300,"
+            f"settle_steps=4000,checkpoint_interval=0,cache_dir={out / 'sleep_cache'}")
+    text = bench("sleep", "--seeds", 2, "--workers", 2, "--out", out, "--set", tiny, timeout=900)
+    r = rows(out / "sleep_cases.csv")
+    assert sorted((int(x["seed"]), int(x["sleeping"])) for x in r) == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    assert all(float(x["coverage"]) > 0.5 for x in r)
+    assert "paired diff" in text and "speed-up" in text
+
+
+def test_accuracy_spread_sweep_tiny(out):
+    tiny = ("vs_mm_s=300,roller_diameter_mm=4,length_mm=0.3,supply_length_mm=0.5,heap_height_um=300,"
+            "settle_steps=4000")
+    bench("accuracy", "--spread", "--no-impacts", "--spread-dt", "0.15,0.3", "--spread-precision", "f64",
+          "--spread-set", tiny, "--workers", 2, "--out", out, timeout=900)
+    r = [x for x in rows(out / "accuracy_spread.csv")] if (out / "accuracy_spread.csv").exists() else []
+    assert len(r) == 2 and all(x["status"] == "ok" for x in r), r
+    ref = [x for x in r if x["reference"] == "True"]
+    assert len(ref) == 1 and float(ref[0]["dt_fraction"]) == 0.15

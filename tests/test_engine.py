@@ -215,3 +215,32 @@ def test_half_list_with_atomics_agrees_with_gather(table1):
     assert np.abs(sa["torque"] - sb["torque"]).max() < 1e-9 * np.abs(sa["torque"]).max()
     np.testing.assert_allclose(sa["position"], sb["position"], rtol=0, atol=1e-15)
     assert b._engine.nl.count.to_numpy().sum() * 2 == a._engine.nl.count.to_numpy().sum()
+
+
+@pytest.mark.parametrize("rolling", ["epsd", "constant_torque"])
+def test_colored_half_list_agrees_with_gather(table1, rolling):
+    """The coloured half list (slabs, no atomics) computes the same forces as the gather (to
+    round-off), is bit-for-bit reproducible, and survives a checkpoint/restore unchanged."""
+    powder, steel = table1
+
+    def make(pl):
+        s = dense_cloud(powder, steel, "f64", seed=11, rolling=rolling)
+        s.pair_list = pl
+        return s
+
+    a, b, c = make("full"), make("colored"), make("colored")
+    for s in (a, b, c):
+        s.run(steps=50)
+    assert b._engine.nl.n_slabs >= 3
+    sa, sb, sc = a.state(), b.state(), c.state()
+    scale = np.abs(sa["force"]).max()
+    assert np.abs(sa["force"] - sb["force"]).max() < 1e-9 * scale
+    assert np.abs(sa["torque"] - sb["torque"]).max() < 1e-9 * np.abs(sa["torque"]).max()
+    np.testing.assert_allclose(sa["position"], sb["position"], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(sb["force"], sc["force"])  # deterministic: same bits twice
+    assert abs(sb["force"].sum(axis=0)).max() < 1e-12 * scale * len(sb["force"])  # momentum
+    ck = b.checkpoint()
+    b.run(steps=30)
+    c.restore(ck)
+    c.run(steps=30)
+    np.testing.assert_array_equal(b.state()["position"], c.state()["position"])
