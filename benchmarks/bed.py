@@ -112,7 +112,8 @@ def quick_stages(scale: float):
 
 
 def taichi_settler(arch="cpu", scale=1.0, precision="f64", log=print):
-    """A ``bed_scene.settled_positions`` settler running the Taichi engine (EPSD rolling, as LIGGGHTS settles)."""
+    """A ``bed_scene.settled_positions`` settler running the Taichi engine (EPSD rolling, as LIGGGHTS settles;
+    coloured half list)."""
 
     def settle(x0, v0, stages):
         stages = tuple(stages) if scale == 1.0 else quick_stages(scale)
@@ -125,6 +126,7 @@ def taichi_settler(arch="cpu", scale=1.0, precision="f64", log=print):
         for steps, factor in stages:
             common.init_taichi(arch)
             sim = simulation(x0, precision=precision, rolling="epsd", gravity_factor=factor, velocities=v0,
+                             colored=arch == "cpu",  # the fastest CPU pair list (same physics)
                              z_hi=z_hi, backup_interval=0)
             if ck is not None:
                 sim.restore(ck)
