@@ -92,6 +92,15 @@ def _set_roller(roller, arr):
         float(v) for v in arr)
 
 
+def shift_highest_particle(sim, dx: float):
+    """Chaos test: move the highest particle by ``dx`` (m) along x, everything else unchanged."""
+    ck = sim.checkpoint()
+    k = int(np.argmax(ck["position"][:, 2]))
+    ck["position"] = ck["position"].copy()
+    ck["position"][k, 0] += dx
+    sim.restore(ck)
+
+
 def run_spread(c: SpreadConfig, out: str, resume: bool = False, progress: bool = True,
                init_taichi: bool = True) -> dict:
     from .. import io
@@ -154,6 +163,8 @@ def run_spread(c: SpreadConfig, out: str, resume: bool = False, progress: bool =
             state["phase"] = "pass"
         if state["phase"] == "pass" and state["pass_start_step"] == 0:
             start_pass(sim, roller, c, lay)
+            if c.chaos_shift_nm:
+                shift_highest_particle(sim, c.chaos_shift_nm * 1e-9)
             state["pass_start_step"] = sim.step
             if c.frames:
                 frame()

@@ -52,6 +52,7 @@ RANGES = {
     "settle_steps": (0, 10**8, "steps"),
     "frames": (0, 10000, ""),
     "checkpoint_interval": (0, 10**9, "steps"),
+    "chaos_shift_nm": (0.0, 1e6, "nm"),
 }
 
 
@@ -84,6 +85,7 @@ class SpreadConfig:
     frames: int = 20
     checkpoint_interval: int = 100000
     cache_dir: str = "runs/.supply_cache"
+    chaos_shift_nm: float | None = None  # diagnostic: shift the highest particle by this at the pass start
 
     def validate(self) -> "SpreadConfig":
         for key, (lo, hi, unit) in RANGES.items():
