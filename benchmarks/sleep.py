@@ -1,8 +1,9 @@
 """``python -m benchmarks sleep``: does sleeping change the bed-quality indices? (issue 4)
 
 The default spreading case (``taichi_dem.scenes.spreading.SpreadConfig``, overrides with ``--set``) run for
-``--seeds`` powder packings, each once with sleeping (the default thresholds: ``sleep_speed_mm_s`` 0.2 for
-``sleep_steps`` 2000, wake distance 1 D50) and once without (``sleep_speed_mm_s = 0``). Cases run through the
+``--seeds`` powder packings, each once with sleeping (``sleep_speed_mm_s`` from ``--set``, else
+``SLEEP_SPEED_MM_S`` = 0.2, the default, for ``sleep_steps`` 2000, wake distance 1 D50) and once
+without (``sleep_speed_mm_s = 0``). Cases run through the
 study layer's case runner (``taichi_dem.study.runner``: a local pool of one-thread workers, results stored
 per case under ``--out``/sleep_cases, so an interrupted benchmark resumes).
 
@@ -11,7 +12,7 @@ powder, so a single pair of runs says nothing about a 1 % effect. Reported per i
 
 * the mean and standard deviation over the seeds, with and without sleeping;
 * the paired difference (sleep - no sleep, same seed) in % of the no-sleep mean, its mean and a 95 %
-  confidence interval (Student t over the seeds);
+  confidence interval (Student t over the seeds), and the mean of its absolute value;
 * the seed-to-seed spread (standard deviation over seeds without sleeping, in % of the mean) — the scale
   of the run-to-run noise that any comparison has to beat;
 * the pass wall time with and without sleeping (mean ratio = the speed-up);
@@ -69,10 +70,10 @@ def parse_overrides(text: str) -> dict:
 
 def case_params(seeds: int, overrides: dict, chaos_nm: float = 0.0, chaos_seeds: int | None = None) -> list[dict]:
     """[(seed 0, sleep), (seed 0, no sleep), (seed 0, no sleep, shifted) if chaos_nm, (seed 1, sleep), ...]."""
-    from taichi_dem.scenes.spreading import SpreadConfig
+    from taichi_dem.scenes.spreading import SLEEP_SPEED_MM_S, SpreadConfig
 
     base = SpreadConfig(**{"frames": 0, **overrides})
-    sleep_speed = base.sleep_speed_mm_s if base.sleep_speed_mm_s > 0 else SpreadConfig().sleep_speed_mm_s
+    sleep_speed = base.sleep_speed_mm_s if base.sleep_speed_mm_s > 0 else SLEEP_SPEED_MM_S
     arms = [dict(sleep_speed_mm_s=sleep_speed), dict(sleep_speed_mm_s=0.0)]
     shifted = dict(sleep_speed_mm_s=0.0, chaos_shift_nm=float(chaos_nm))
     out = []
@@ -145,8 +146,8 @@ def analyse(results: list[tuple]) -> tuple[list[dict], dict]:
 COLUMNS = [("index", "index", "s"), ("seeds", "seeds", "d"), ("mean_sleep", "mean, sleeping", ".4g"),
            ("mean_nosleep", "mean, no sleeping", ".4g"), ("seed_spread_pct", "seed spread %", ".2f"),
            ("diff_pct", "paired diff %", "+.2f"), ("ci_lo_pct", "95% CI lo %", "+.2f"),
-           ("ci_hi_pct", "95% CI hi %", "+.2f"), ("abs_diff_pct", "mean |diff| %", ".2f"),
-           ("chaos_abs_pct", "chaos floor |diff| %", ".2f"), ("verdict", "verdict", "s")]
+           ("ci_hi_pct", "95% CI hi %", "+.2f"), ("abs_diff_pct", "mean abs diff %", ".2f"),
+           ("chaos_abs_pct", "chaos floor abs diff %", ".2f"), ("verdict", "verdict", "s")]
 
 
 def run(args, argv=None) -> int:

@@ -89,7 +89,8 @@ class Engine:
         # walls that may move (a roller, or a plane given a velocity) can wake sleeping particles
         self.wall_moving = tuple(w.kind != 0 or bool(np.any(np.asarray(getattr(w, "velocity", 0.0)) != 0))
                                  for w in walls)
-        self.cpu = impl.current_cfg().arch in (ti.x64, ti.arm64)
+        cfg = impl.current_cfg()  # several CPU threads: small particle loops are strided (loop_stride)
+        self.cpu_threads = cfg.arch in (ti.x64, ti.arm64) and cfg.cpu_max_num_threads > 1
         self.half = bool(half_list) or bool(colored)
         self.colored = bool(colored)
         self.sleep = sleep is not None
@@ -160,9 +161,9 @@ class Engine:
         """Iterations per particle of the particle loops. Taichi's CPU backend gives each task at
         least 512 loop iterations, so a loop over fewer than ~1000 particles (the spreading case)
         would run on one thread; looping ``stride`` times per particle (only the first of each does
-        the work) spreads small scenes over the threads. 1 on a GPU and for large n."""
+        the work) spreads small scenes over the threads. 1 on a GPU, on one thread and for large n."""
         stride = 1
-        if ti.static(self.cpu):
+        if ti.static(self.cpu_threads):
             if n < PARALLEL_ITEMS:
                 stride = (PARALLEL_ITEMS + n - 1) // ti.max(n, 1)
         return stride

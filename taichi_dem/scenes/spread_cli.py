@@ -10,10 +10,12 @@ FLAGS = [  # flag, config key, type, help
     ("--d50", "d50_um", float, "powder D50 in µm (Table 2: 30-100)"),
     ("--gap", "gap_um", float, "roller gap = layer thickness in µm (default 200; not stated in the paper)"),
     ("--length", "length_mm", float, "formation (measurement) zone length in mm"),
-    ("--width", "width_mm", float, "periodic width along the roller axis in mm (default 5 x D50)"),
+    ("--width", "width_mm", float, "periodic width along the roller axis in mm (default 4 x D50)"),
     ("--seed", "seed", int, "random seed of the powder packing"),
     ("--precision", "precision", str, "f32 or f64 (positions are f64 in both)"),
     ("--arch", "arch", str, "cpu or gpu"),
+    ("--sleep-speed", "sleep_speed_mm_s", float, "particles slower than this in mm/s for 2000 steps sleep; "
+     "0 = never (default 0.2: the default pass 1.27x faster, benchmarks/RESULTS.md)"),
 ]
 
 

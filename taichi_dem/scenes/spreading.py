@@ -56,6 +56,11 @@ RANGES = {
 }
 
 
+#: sleeping threshold (mm/s). `python -m benchmarks sleep` (6 seeds): the default pass 1.27x faster; the
+#: indices move by no more than a 1 pm shift of one particle moves them (benchmarks/RESULTS.md)
+SLEEP_SPEED_MM_S = 0.2
+
+
 @dataclass(frozen=True)
 class SpreadConfig:
     """Every parameter of a spreading case (paper units where the paper uses them)."""
@@ -75,7 +80,7 @@ class SpreadConfig:
     cohesion: bool = True             # Table 1 Hamaker constants (eq. 11-12), scaled by hamaker_scale
     hamaker_scale: float = 0.007      # asperity reduction: granular Bond number ~10 at D50 = 50 µm
     charge_factor: float = 0.0        # Table 1 "charge generation factor" (0.03); 0 = no charges
-    sleep_speed_mm_s: float = 0.2     # particles slower than this for sleep_steps sleep; 0 = never
+    sleep_speed_mm_s: float = SLEEP_SPEED_MM_S  # slower than this for sleep_steps: sleep; 0 = never
     sleep_steps: int = 2000
     seed: int = 0
     precision: str = "f64"
