@@ -32,7 +32,6 @@ Pair lists (``Simulation(pair_list=...)``):
 
 import numpy as np
 import taichi as ti
-from taichi.lang import impl
 
 from .contact import CONSTANT_TORQUE, EPSD
 from .forces.cohesion import coulomb_force, image_force, vdw_force
@@ -43,7 +42,6 @@ from .walls import wall_geometry
 
 REBUILD, NAN, LEFT_DOMAIN = 1, 2, 4
 SPREAD = 1024  # loop iterations per slab in the coloured force loop (see compute_forces)
-PARALLEL_ITEMS = 8192  # particle loops get at least this many iterations on a CPU (see loop_stride)
 
 
 @ti.func
@@ -89,8 +87,6 @@ class Engine:
         # walls that may move (a roller, or a plane given a velocity) can wake sleeping particles
         self.wall_moving = tuple(w.kind != 0 or bool(np.any(np.asarray(getattr(w, "velocity", 0.0)) != 0))
                                  for w in walls)
-        cfg = impl.current_cfg()  # several CPU threads: small particle loops are strided (loop_stride)
-        self.cpu_threads = cfg.arch in (ti.x64, ti.arm64) and cfg.cpu_max_num_threads > 1
         self.half = bool(half_list) or bool(colored)
         self.colored = bool(colored)
         self.sleep = sleep is not None
@@ -156,18 +152,6 @@ class Engine:
         self.w_radius[k] = pk["radius"]
         self.w_mat[k] = mat_id
 
-    @ti.func
-    def loop_stride(self, n):
-        """Iterations per particle of the particle loops. Taichi's CPU backend gives each task at
-        least 512 loop iterations, so a loop over fewer than ~1000 particles (the spreading case)
-        would run on one thread; looping ``stride`` times per particle (only the first of each does
-        the work) spreads small scenes over the threads. 1 on a GPU, on one thread and for large n."""
-        stride = 1
-        if ti.static(self.cpu_threads):
-            if n < PARALLEL_ITEMS:
-                stride = (PARALLEL_ITEMS + n - 1) // ti.max(n, 1)
-        return stride
-
     # ------------------------------------------------------------------ integrate
     @ti.kernel
     def integrate(self, n: ti.i32, kick: ti.f64, dt: ti.f64, t: ti.f64) -> ti.i32:
@@ -177,11 +161,7 @@ class Engine:
         self.bad_particle[None] = n
         code = 0
         max_d2 = 0.0
-        stride = self.loop_stride(n)
-        for it in range(n * stride):
-            if it % stride != 0:
-                continue
-            i = it // stride
+        for i in range(n):
             if ti.static(self.sleep):
                 if self.asleep[i] != 0 and self.wakes(i, t):
                     self.asleep[i] = 2
@@ -383,11 +363,7 @@ class Engine:
                         for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
                             self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
         else:
-            stride = self.loop_stride(n)
-            for it in range(n * stride):
-                if it % stride != 0:
-                    continue
-                i = it // stride
+            for i in range(n):
                 if ti.static(self.sleep and not self.half):
                     if self.asleep[i] != 1:  # a sleeping particle keeps the force it fell asleep with
                         self.particle_forces(i, t, dt, hist_dt)
