@@ -199,7 +199,8 @@ def case_overlap(args, traces):
             z_hi = float(p[:, 2].max() + r + 40 * scene.DIAMETER)
             sim = bed.simulation(p, precision=args.precision, radius=r, backup_interval=0, z_hi=z_hi)
             # a closed container: a steel lid just below the top of the box sends the launched spheres back
-            sim.add_wall(td.Plane(point=(0.0, 0.0, z_hi - 0.5 * r), normal=(0.0, 0.0, -1.0), material=steel))
+            floor_steel = sim.walls[0].material  # the model's own steel (the floor's)
+            sim.add_wall(td.Plane(point=(0.0, 0.0, z_hi - 0.5 * r), normal=(0.0, 0.0, -1.0), material=floor_steel))
             samples, err = run_chunks(sim, args.steps, args.chunk, _vmax)
             vmax = max(v for _, v in samples)
             traces.setdefault("overlap", []).append((frac, [s for s, _ in samples], [v for _, v in samples]))
