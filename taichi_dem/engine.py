@@ -165,8 +165,9 @@ class Engine:
             if ti.static(self.sleep):
                 if self.asleep[i] != 0 and self.wakes(i, t):
                     self.asleep[i] = 2
-                if self.asleep[i] == 2:  # woken: restart its springs, integrate from rest
-                    self.reset_history(i)
+                if self.asleep[i] == 2:  # woken: integrate from rest
+                    if ti.static(not self.half):  # its own copies of the pair springs froze: restart them
+                        self.reset_history(i)
                     self.asleep[i] = 0
                     self.calm[i] = 0
                 if self.asleep[i] == 1:
@@ -395,8 +396,14 @@ class Engine:
         roll_i = ti.cast(0.0, self.real)
         if ti.static(self.rolling == EPSD):
             roll_i = 1.0 / inv_ii + m_i * ri * ri  # rolling inertia about the contact point
+        i_asleep = False
+        if ti.static(self.sleep and self.half):
+            i_asleep = self.asleep[i] == 1
         for k in range(self.nl.count[i]):
             j = self.nl.nb[i, k]
+            if ti.static(self.sleep and self.half):
+                if i_asleep and self.asleep[j] == 1:
+                    continue  # two sleepers: the pair (and its one history row) stays frozen
             d = ti.cast(self.nl.min_image(self.x[j] - xi_pos), self.real)
             rj = self.radius[j]
             rs = ri + rj
@@ -425,8 +432,12 @@ class Engine:
                 m_eff = m_i * m_j * rs * q
                 vc = (vi - self.v[j]) + (ri * wi + rj * self.w[j]).cross(nrm)
                 if ti.static(self.sleep):
-                    if self.asleep[j] == 1 and vc.norm() > 2.0 * self.v_sleep:
-                        self.asleep[j] = 2  # a moving partner wakes it (next step)
+                    if vc.norm() > 2.0 * self.v_sleep:  # a moving partner wakes a sleeper (next step)
+                        if self.asleep[j] == 1:
+                            self.asleep[j] = 2
+                        if ti.static(self.half):  # the pair is in this row only: wake i as well
+                            if i_asleep:
+                                self.asleep[i] = 2
                 mr = zero3
                 inertia_r = ti.cast(0.0, self.real)
                 if ti.static(self.rolling == EPSD):
@@ -461,40 +472,41 @@ class Engine:
                     force += fq
                     if ti.static(self.half):
                         self.scatter(self.f, j, -fq)
-        for w in ti.static(range(self.n_walls)):
-            h, nw, vs, ws = wall_geometry(self.wall_kinds[w], self.w_origin[w], self.w_axis[w],
-                                          self.w_radius[w], self.w_vel[w], self.w_omega[w],
-                                          xi_pos, t)
-            delta = ri - ti.cast(h, self.real)
-            f_coh_w = ti.cast(0.0, self.real)
-            if ti.static(self.vdw):
-                f_coh_w = vdw_force(self.pair["hamaker"][mi, self.w_mat[w]], ri, -delta, self.vdw_z0,
-                                    self.vdw_cutoff, self.vdw_scale)
-                force += f_coh_w * ti.cast(nw, self.real)  # eq. 12
-            if ti.static(self.coulomb and self.wall_conducting[w]):
-                if h < self.coulomb_cutoff:
-                    force += image_force(self.charge[i], ti.cast(h, self.real), ri) * ti.cast(nw, self.real)  # eq. 14
-            if delta > 0.0:
-                nrm = ti.cast(nw, self.real)
-                vc = (vi - ti.cast(vs, self.real)) + (ri * wi).cross(nrm)
-                mr = zero3
-                inertia_r = ti.cast(0.0, self.real)
-                if ti.static(self.rolling == EPSD):
-                    mr = self.mr_w[i, w]
-                    inertia_r = 1.0 / inv_ii + m_i * ri * ri
-                fc, tt, m_roll, hist, mr = self.contact(mi, self.w_mat[w], nrm, delta, vc,
-                                                (vpi - ti.cast(vs, self.real)).dot(nrm),
-                                                wi - ti.cast(ws, self.real), ri, m_i, ri, inv_ii,
-                                                inertia_r, self.xi_w[i, w], mr, dt, hist_dt, f_coh_w)
-                force += fc
-                torque += ri * tt + m_roll
-                self.xi_w[i, w] = hist
-                if ti.static(self.rolling == EPSD):
-                    self.mr_w[i, w] = mr
-            else:
-                self.xi_w[i, w] = zero3
-                if ti.static(self.rolling == EPSD):
-                    self.mr_w[i, w] = zero3
+        if not i_asleep:  # walls near a sleeper are at rest (a moving one wakes it in integrate)
+            for w in ti.static(range(self.n_walls)):
+                h, nw, vs, ws = wall_geometry(self.wall_kinds[w], self.w_origin[w], self.w_axis[w],
+                                              self.w_radius[w], self.w_vel[w], self.w_omega[w],
+                                              xi_pos, t)
+                delta = ri - ti.cast(h, self.real)
+                f_coh_w = ti.cast(0.0, self.real)
+                if ti.static(self.vdw):
+                    f_coh_w = vdw_force(self.pair["hamaker"][mi, self.w_mat[w]], ri, -delta, self.vdw_z0,
+                                        self.vdw_cutoff, self.vdw_scale)
+                    force += f_coh_w * ti.cast(nw, self.real)  # eq. 12
+                if ti.static(self.coulomb and self.wall_conducting[w]):
+                    if h < self.coulomb_cutoff:
+                        force += image_force(self.charge[i], ti.cast(h, self.real), ri) * ti.cast(nw, self.real)  # eq. 14
+                if delta > 0.0:
+                    nrm = ti.cast(nw, self.real)
+                    vc = (vi - ti.cast(vs, self.real)) + (ri * wi).cross(nrm)
+                    mr = zero3
+                    inertia_r = ti.cast(0.0, self.real)
+                    if ti.static(self.rolling == EPSD):
+                        mr = self.mr_w[i, w]
+                        inertia_r = 1.0 / inv_ii + m_i * ri * ri
+                    fc, tt, m_roll, hist, mr = self.contact(mi, self.w_mat[w], nrm, delta, vc,
+                                                    (vpi - ti.cast(vs, self.real)).dot(nrm),
+                                                    wi - ti.cast(ws, self.real), ri, m_i, ri, inv_ii,
+                                                    inertia_r, self.xi_w[i, w], mr, dt, hist_dt, f_coh_w)
+                    force += fc
+                    torque += ri * tt + m_roll
+                    self.xi_w[i, w] = hist
+                    if ti.static(self.rolling == EPSD):
+                        self.mr_w[i, w] = mr
+                else:
+                    self.xi_w[i, w] = zero3
+                    if ti.static(self.rolling == EPSD):
+                        self.mr_w[i, w] = zero3
         if ti.static(self.half):
             self.scatter(self.f, i, force)
             self.scatter(self.t, i, torque)

@@ -1,6 +1,7 @@
 """Sleeping: resting particles stop being integrated and wake when disturbed."""
 import math
 
+import pytest
 
 import taichi_dem as td
 from taichi_dem.materials import effective_moduli
@@ -10,13 +11,13 @@ from helpers import model_for, settle_overlap
 R = 25e-6
 
 
-def resting_pair_sim(powder, steel, sleep):
+def resting_pair_sim(powder, steel, sleep, pair_list="full"):
     model = model_for(powder, steel)
     m = powder.density * 4 / 3 * math.pi * R**3
     e_star, _ = effective_moduli(powder, steel)
     z0 = R - settle_overlap(e_star, R, m)
     sim = td.Simulation(domain=td.Box(lo=(-6 * R, -6 * R, 0), hi=(60 * R, 6 * R, 40 * R)), model=model,
-                        backup_interval=0, sleep=sleep)
+                        backup_interval=0, sleep=sleep, pair_list=pair_list)
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
     sim.add_particles(position=[[0, 0, z0]], radius=R, material=powder)
     return sim
@@ -39,6 +40,30 @@ def test_resting_sphere_sleeps_and_is_woken_by_an_impact(table1):
     assert abs(sim.state()["position"][0, 2] - z_sleep) > 1e-10  # integrated again after the impact
 
 
+@pytest.mark.parametrize("pair_list", ["full", "half", "colored"])
+def test_sleeper_is_woken_by_an_arriving_neighbour(table1, pair_list):
+    """No engine rebuild in between: only the moving partner can wake the sleeper. In the half
+    lists the pair (0, 1) lives in the sleeper's row (index 0), so that row must wake it."""
+    powder, steel = table1
+    sim = resting_pair_sim(powder, steel, Sleep(speed=1e-4, steps=500), pair_list)
+    z0 = sim.state()["position"][0, 2]
+    v_drop = 0.05
+    gap = v_drop * 2500 * sim.dt  # arrives after ~2500 steps, long after sphere 0 fell asleep
+    sim.add_particles(position=[[0.0, 0.0, z0 + 2 * R + gap]], radius=R, material=powder,
+                      velocity=[[0, 0, -v_drop]])
+    asleep, z = [], []
+
+    def watch(s):
+        asleep.append(s.n_asleep())
+        z.append(s.state()["position"][0, 2])
+
+    sim.run(steps=4000, callback=watch, callback_interval=20)
+    first = asleep.index(1)
+    assert first * 20 < 2000  # sphere 0 slept before the impact
+    assert asleep[-1] == 0  # ... and the impact woke it
+    assert min(z[first:]) < z[first] - 1e-10  # integrated again: pushed into the floor
+
+
 def test_sleeping_is_compiled_out_by_default(table1):
     powder, steel = table1
     sim = resting_pair_sim(powder, steel, None)
@@ -47,9 +72,10 @@ def test_sleeping_is_compiled_out_by_default(table1):
     assert sim.n_asleep() == 0
 
 
-def test_roller_wakes_sleeping_particles(table1):
+@pytest.mark.parametrize("pair_list", ["full", "colored"])
+def test_roller_wakes_sleeping_particles(table1, pair_list):
     powder, steel = table1
-    sim = resting_pair_sim(powder, steel, Sleep(speed=1e-4, steps=500, wake_distance=10e-6))
+    sim = resting_pair_sim(powder, steel, Sleep(speed=1e-4, steps=500, wake_distance=10e-6), pair_list)
     roller = td.Roller(radius=2e-3, gap=30e-6, start_x=-1.2e-3, translational_velocity=0.0,
                        surface_velocity_ratio=0.0, material=steel, start_time=0.0)
     sim.add_wall(roller)
