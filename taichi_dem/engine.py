@@ -42,6 +42,8 @@ from .walls import wall_geometry
 
 REBUILD, NAN, LEFT_DOMAIN = 1, 2, 4
 SPREAD = 1024  # loop iterations per slab in the coloured force loop (see compute_forces)
+SERIAL_BELOW = 2048  # fewer particles (capacity): always one thread on a CPU (see PathChooser)
+MAX_FUSED = 1000  # most steps per run_serial launch (keeps Ctrl-C and progress responsive)
 
 
 @ti.func
@@ -55,14 +57,57 @@ def not_finite(x):
     return bad
 
 
+class PathChooser:
+    """Picks the faster of the two CPU paths, one thread with many steps per launch or the
+    parallel kernels, by timing both; their results are the same bits, so this decides speed
+    only. ``fixed``: True or False to skip the timing. Otherwise it times PROBE steps of each
+    path, keeps the faster for HOLD steps, then times the other again (scenes change as they run:
+    a spreading heap moves, a bed settles). A parallel loop costs ~0.1 ms to start on the CPU, so
+    below a few thousand particles one thread wins; on a GPU the parallel path always does."""
+
+    PROBE, HOLD = 200, 20000
+
+    def __init__(self, fixed=None):
+        self.fixed = fixed
+        self.cost = {True: None, False: None}  # seconds per step of each path, last measured
+        self.current, self.phase, self.left = True, "probe", self.PROBE
+        self._steps, self._secs = 0, 0.0
+
+    @property
+    def serial(self) -> bool:
+        return self.fixed if self.fixed is not None else self.current
+
+    def budget(self) -> int:
+        """Steps until the next decision (a cap on the next chunk)."""
+        return self.left if self.fixed is None else 1 << 30
+
+    def record(self, steps: int, secs: float):
+        if self.fixed is not None or steps <= 0:
+            return
+        self._steps += steps
+        self._secs += secs
+        self.left -= steps
+        if self.left > 0:
+            return
+        self.cost[self.current] = self._secs / self._steps
+        self._steps, self._secs = 0, 0.0
+        other = not self.current
+        if self.phase == "probe" and self.cost[other] is not None:
+            self.current = min(self.cost, key=self.cost.get)
+            self.phase, self.left = "hold", self.HOLD
+        else:  # first probe of the other path, or a hold ended: time the other path again
+            self.current, self.phase, self.left = other, "probe", self.PROBE
+
+
 @ti.data_oriented
 class Engine:
     def __init__(self, capacity, n_materials, pair_table, model, domain, walls, wall_packed,
                  real, gravity, skin, max_neighbors, cell_size, vdw_cutoff=0.0, coulomb_cutoff=0.0,
-                 max_far_neighbors=0, sleep=None, half_list=False, colored=False):
+                 max_far_neighbors=0, sleep=None, half_list=False, colored=False, cpu_serial=None):
         """``vdw_cutoff`` > 0 compiles the van der Waals term in, ``coulomb_cutoff`` > 0 the charges
         (and the image charges on conducting walls); 0 leaves them out of the kernels.
-        ``sleep``: None, or a :class:`~taichi_dem.simulation.Sleep` (compiled in only then)."""
+        ``sleep``: None, or a :class:`~taichi_dem.simulation.Sleep` (compiled in only then).
+        ``cpu_serial``: True/False fixes the CPU path, None lets :class:`PathChooser` time both."""
         self.capacity = int(capacity)
         self.real = real
         self.model = model
@@ -139,6 +184,13 @@ class Engine:
         for k, (wall, pk) in enumerate(zip(walls, wall_packed)):
             self.set_wall(k, pk, model.material_id(wall.material))
         self.bad_particle = ti.field(ti.i32, shape=())
+        cfg = ti.lang.impl.current_cfg()
+        on_cpu = cfg.arch in (ti.x64, ti.arm64)
+        if not on_cpu:
+            cpu_serial = False
+        elif cfg.cpu_max_num_threads == 1 or self.capacity < SERIAL_BELOW:
+            cpu_serial = True if cpu_serial is None else cpu_serial
+        self.path = PathChooser(cpu_serial)
         self.nl = NeighborList(cap, self.K, domain.lo, domain.hi, domain.periodic, cell_size,
                                contact_extra=self.vdw_cutoff,
                                far_range=self.coulomb_cutoff + self.skin if self.coulomb else 0.0,
@@ -156,25 +208,41 @@ class Engine:
     @ti.kernel
     def integrate(self, n: ti.i32, kick: ti.f64, dt: ti.f64, t: ti.f64) -> ti.i32:
         """Kick (v += kick·a), drift (x += dt·v), wrap periodic axes; returns REBUILD/NAN/LEFT bits."""
-        g = ti.Vector(self.gravity, dt=self.real)
-        k = ti.cast(kick, self.real)
         self.bad_particle[None] = n
         code = 0
         max_d2 = 0.0
         for i in range(n):
-            if ti.static(self.sleep):
-                if self.asleep[i] != 0 and self.wakes(i, t):
-                    self.asleep[i] = 2
-                if self.asleep[i] == 2:  # woken: integrate from rest
-                    if ti.static(not self.half):  # its own copies of the pair springs froze: restart them
-                        self.reset_history(i)
-                    self.asleep[i] = 0
-                    self.calm[i] = 0
-                if self.asleep[i] == 1:
-                    if ti.static(self.half):
-                        self.f[i] = ti.Vector.zero(self.real, 3)
-                        self.t[i] = ti.Vector.zero(self.real, 3)
-                    continue
+            c, d2 = self.advance(i, kick, dt, t)
+            if c != 0:
+                ti.atomic_or(code, c)
+            ti.atomic_max(max_d2, d2)
+        if max_d2 > 0.25 * self.skin * self.skin:
+            code |= REBUILD
+        return code
+
+    @ti.func
+    def advance(self, i, kick, dt, t):
+        """One particle's kick and drift (see :meth:`integrate`). Returns (NAN/LEFT bits, squared
+        displacement since the last list build; 0 for a sleeper)."""
+        g = ti.Vector(self.gravity, dt=self.real)
+        k = ti.cast(kick, self.real)
+        code = 0
+        d2 = 0.0
+        moving = True
+        if ti.static(self.sleep):
+            if self.asleep[i] != 0 and self.wakes(i, t):
+                self.asleep[i] = 2
+            if self.asleep[i] == 2:  # woken: integrate from rest
+                if ti.static(not self.half):  # its own copies of the pair springs froze: restart them
+                    self.reset_history(i)
+                self.asleep[i] = 0
+                self.calm[i] = 0
+            if self.asleep[i] == 1:
+                if ti.static(self.half):
+                    self.f[i] = ti.Vector.zero(self.real, 3)
+                    self.t[i] = ti.Vector.zero(self.real, 3)
+                moving = False
+        if moving:
             a = self.f[i] / self.mass[i] + g
             v = self.v[i] + k * a
             w = self.w[i] + k * self.inv_inertia[i] * self.t[i]
@@ -203,18 +271,45 @@ class Engine:
             if wrapped:
                 self.x_ref[i] = xr
             if not_finite(x):
-                ti.atomic_or(code, NAN)
+                code = NAN
                 ti.atomic_min(self.bad_particle[None], i)
             else:
                 for c in ti.static(range(3)):
                     if ti.static(not self.periodic[c]):
                         if x[c] < self.lo[c] or x[c] > self.hi[c]:
-                            ti.atomic_or(code, LEFT_DOMAIN)
+                            code = LEFT_DOMAIN
                             ti.atomic_min(self.bad_particle[None], i)
-                ti.atomic_max(max_d2, (x - xr).norm_sqr())
-        if max_d2 > 0.25 * self.skin * self.skin:
-            code |= REBUILD
-        return code
+                d2 = (x - xr).norm_sqr()
+        return code, d2
+
+    @ti.kernel
+    def run_serial(self, n: ti.i32, steps: ti.i32, dt: ti.f64, t0: ti.f64) -> ti.i32:
+        """Up to ``steps`` whole steps (full kick, drift, forces) in one launch on one thread, for
+        scenes too small to share out (see :meth:`forces`): no per-step launch or Python cost.
+        Stops after the drift of a step that needs a list rebuild or failed, before its forces.
+        Returns 8 · (steps whose drift ran) + that step's REBUILD/NAN/LEFT bits (0 if none).
+        The time is advanced by repeated addition, exactly as the host does it."""
+        done = 0
+        code = 0
+        t = t0
+        ti.loop_config(serialize=True)
+        for s in range(steps):
+            if code == 0:
+                self.bad_particle[None] = n
+                t_old = t
+                t = t + dt
+                max_d2 = 0.0
+                for i in range(n):
+                    c, d2 = self.advance(i, dt, dt, t_old)
+                    code |= c
+                    max_d2 = ti.max(max_d2, d2)
+                if max_d2 > 0.25 * self.skin * self.skin:
+                    code |= REBUILD
+                done += 1
+                if code == 0:
+                    dtr = ti.cast(dt, self.real)
+                    self.rows_in_order(n, t, dtr, dtr)
+        return 8 * done + code
 
     # ------------------------------------------------------------------ sleeping
     @ti.func
@@ -365,11 +460,56 @@ class Engine:
                             self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
         else:
             for i in range(n):
-                if ti.static(self.sleep and not self.half):
-                    if self.asleep[i] != 1:  # a sleeping particle keeps the force it fell asleep with
-                        self.particle_forces(i, t, dt, hist_dt)
-                else:
-                    self.particle_forces(i, t, dt, hist_dt)
+                self.row(i, t, dt, hist_dt)
+
+    @ti.func
+    def row(self, i, t, dt, hist_dt):
+        """Particle i's list row and walls, unless it sleeps with the gather (then it keeps the
+        force it fell asleep with); the half lists visit a sleeper's row for its awake partners."""
+        if ti.static(self.sleep and not self.half):
+            if self.asleep[i] != 1:
+                self.particle_forces(i, t, dt, hist_dt)
+        else:
+            self.particle_forces(i, t, dt, hist_dt)
+
+    def serial(self, n: int) -> bool:
+        """Run this stretch on one thread (:meth:`run_serial`, :meth:`compute_forces_serial`)?
+        The two paths give the same bits, so this is a speed decision only (see
+        :class:`PathChooser`)."""
+        return self.path.serial
+
+    @ti.kernel
+    def compute_forces_serial(self, n: ti.i32, t: ti.f64, dt_: ti.f64, hist_dt_: ti.f64):
+        """:meth:`compute_forces` on one thread, row after row (the half lists need neither
+        atomics nor colouring then)."""
+        dt = ti.cast(dt_, self.real)
+        hist_dt = ti.cast(hist_dt_, self.real)
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            self.rows_in_order(n, t, dt, hist_dt)
+
+    @ti.func
+    def rows_in_order(self, n, t, dt, hist_dt):
+        """Every row on this thread. The coloured list goes colour by colour, slab by slab, as the
+        parallel loop does, so each particle's force sums in the same order: a run gives the same
+        bits on one thread as on many."""
+        if ti.static(self.colored):
+            for colour in ti.static(range(3)):
+                for q in range(ti.static(self.nl.slabs_of_colour(colour))):
+                    s = colour + 3 * q
+                    for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
+                        self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
+        else:
+            for i in range(n):
+                self.row(i, t, dt, hist_dt)
+
+    def forces(self, n: int, t: float, dt: float, hist_dt: float):
+        """Evaluate forces and torques at time t (see :meth:`compute_forces`), serially where
+        :meth:`serial` says so."""
+        if self.serial(n):
+            self.compute_forces_serial(n, t, dt, hist_dt)
+        else:
+            self.compute_forces(n, t, dt, hist_dt)
 
     @ti.func
     def scatter(self, fld: ti.template(), j, value):

@@ -27,7 +27,7 @@ import taichi as ti
 
 from .contact import ContactModel
 from .domain import Box
-from .engine import LEFT_DOMAIN, NAN, REBUILD, Engine
+from .engine import LEFT_DOMAIN, MAX_FUSED, NAN, REBUILD, Engine
 from .errors import SimulationError
 from .materials import Material, rayleigh_time
 from .neighbor import OVERFLOW
@@ -83,14 +83,18 @@ class Simulation:
     None), ``precision`` ("f32" or "f64": velocities, forces and history; positions are always
     f64), ``capacity`` (particles to preallocate; grown on demand), ``skin`` (Verlet skin, m;
     None = 0.2 r_max), ``max_neighbors`` (list slots per particle; None = from the size
-    ratio), ``backup_interval`` (steps between last-good-state copies), ``failure_dir``.
+    ratio), ``backup_interval`` (steps between last-good-state copies), ``failure_dir``,
+    ``pair_list`` (see :mod:`taichi_dem.engine`: "full" gather, "half" with atomics, "colored"
+    half list without atomics), ``cpu_serial`` (None: time the one-thread and the parallel path
+    and keep the faster, :class:`~taichi_dem.engine.PathChooser`; True/False: fix it; both give
+    the same bits; ignored on a GPU).
     """
 
     def __init__(self, domain: Box, model: ContactModel, gravity=(0.0, 0.0, -9.81), dt=None,
                  precision: str = "f64", capacity: int | None = None, skin: float | None = None,
                  max_neighbors: int | None = None, backup_interval: int = 2000,
                  failure_dir: str = ".", max_far_neighbors: int | None = None, sleep: "Sleep | None" = None,
-                 pair_list: str = "full"):
+                 pair_list: str = "full", cpu_serial: bool | None = None):
         if not isinstance(domain, Box):
             raise ValueError("Simulation: domain must be a taichi_dem.Box")
         if not isinstance(model, ContactModel):
@@ -123,6 +127,9 @@ class Simulation:
             raise ValueError(f"Simulation: pair_list must be one of {', '.join(map(repr, PAIR_LISTS))}, "
                              f"got {pair_list!r}")
         self.pair_list = pair_list
+        if cpu_serial not in (None, True, False):
+            raise ValueError(f"Simulation: cpu_serial must be None, True or False, got {cpu_serial!r}")
+        self.cpu_serial = cpu_serial
         self._capacity_user = capacity
         self.backup_interval = int(backup_interval)
         self.failure_dir = failure_dir
@@ -298,7 +305,7 @@ class Simulation:
                               self.domain, self.walls, packed, self.real, self.gravity, skin, k, cell,
                               vdw_cutoff=self.vdw_cutoff(), coulomb_cutoff=qc, max_far_neighbors=k_far,
                               sleep=self.sleep, half_list=self.pair_list == "half",
-                              colored=self.pair_list == "colored")
+                              colored=self.pair_list == "colored", cpu_serial=self.cpu_serial)
         self._engine_stale = False
         self._push_state()
         if old is not None:
@@ -349,7 +356,7 @@ class Simulation:
         if not self._forces_valid:
             self._rebuild(self.step)
             self._engine.zero_forces(self.n_particles)
-            self._engine.compute_forces(self.n_particles, self.time, self.dt, 0.0)
+            self._engine.forces(self.n_particles, self.time, self.dt, 0.0)
             self._forces_valid = True
             self._take_backup()
 
@@ -379,21 +386,43 @@ class Simulation:
         e, n = self._engine, self.n_particles
         t_wall = _time.perf_counter()
         try:
-            for s in range(steps):
-                kick = dt if self._kicked else 0.5 * dt
-                self._kicked = True
-                code = e.integrate(n, kick, dt, self.time)
-                self.step += 1
-                self.time += dt
+            s = 0
+            while s < steps:
+                t0 = _time.perf_counter()
+                serial = e.serial(n)
+                if self._kicked and serial:  # many steps per launch, on one thread
+                    chunk = min(steps - s, MAX_FUSED, e.path.budget())
+                    if self.backup_interval:
+                        chunk = min(chunk, self.backup_interval - self.step % self.backup_interval)
+                    if callback is not None and callback_interval:
+                        chunk = min(chunk, callback_interval - s % callback_interval)
+                    r = e.run_serial(n, chunk, dt, self.time)
+                    done, code = r >> 3, r & 7
+                    for _ in range(done):
+                        self.time += dt  # the same additions the kernel made
+                    self.step += done
+                    s += done
+                    fused = True
+                else:
+                    kick = dt if self._kicked else 0.5 * dt
+                    timed = self._kicked
+                    self._kicked = True
+                    code = e.integrate(n, kick, dt, self.time)
+                    self.step += 1
+                    self.time += dt
+                    s += 1
+                    done, fused = int(timed), False
                 if code:
                     if code & (NAN | LEFT_DOMAIN):
                         self._fail(self.step, code)
                     if code & REBUILD:
                         self._rebuild(self.step)
-                e.compute_forces(n, self.time, dt, dt)
+                if code or not fused:  # the forces of the last drifted step
+                    e.forces(n, self.time, dt, dt)
+                e.path.record(done, _time.perf_counter() - t0)
                 if self.backup_interval and self.step % self.backup_interval == 0:
                     self._take_backup()
-                if callback is not None and callback_interval and (s + 1) % callback_interval == 0:
+                if callback is not None and callback_interval and s % callback_interval == 0:
                     if callback(self):
                         break
         finally:

@@ -244,3 +244,35 @@ def test_colored_half_list_agrees_with_gather(table1, rolling):
     c.restore(ck)
     c.run(steps=30)
     np.testing.assert_array_equal(b.state()["position"], c.state()["position"])
+
+
+@pytest.mark.parametrize("pair_list", ["full", "colored"])
+def test_serial_fused_steps_equal_the_parallel_kernels_bit_for_bit(table1, pair_list):
+    """Engine.run_serial runs many steps per launch on one thread; the coloured rows go in the
+    parallel loop's order, so the trajectory is the same bits as with the parallel kernels,
+    list rebuilds and the first half kick included. So is one where PathChooser switches."""
+    import taichi as ti
+
+    if ti.lang.impl.current_cfg().cpu_max_num_threads == 1:
+        pytest.skip("one Taichi thread: every run is serial")
+    powder, steel = table1
+
+    def run(cpu_serial, probe=None):
+        s = dense_cloud(powder, steel, "f64", seed=5)
+        s.pair_list, s.cpu_serial = pair_list, cpu_serial
+        s.run(steps=1)
+        if probe:  # a small scene always runs serially: make it time both paths, in short windows
+            s._engine.path.fixed = None
+            s._engine.path.PROBE, s._engine.path.HOLD = probe
+        s.run(steps=399)
+        return s
+
+    a, b, c = run(False), run(True), run(None, probe=(7, 23))
+    assert not a._engine.serial(400) and b._engine.serial(400)
+    assert c._engine.path.cost[True] is not None and c._engine.path.cost[False] is not None
+    assert a.n_rebuilds == b.n_rebuilds and a.n_rebuilds > 1
+    assert a.step == b.step == c.step and a.time == b.time == c.time
+    sa, sb, sc = a.state(), b.state(), c.state()
+    for k in ("position", "velocity", "angular_velocity", "force", "torque"):
+        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
+        np.testing.assert_array_equal(sa[k], sc[k], err_msg=k)

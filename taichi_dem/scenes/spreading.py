@@ -56,6 +56,9 @@ RANGES = {
 }
 
 
+#: = taichi_dem.simulation.PAIR_LISTS (repeated so that configs validate without importing Taichi)
+PAIR_LISTS = ("full", "half", "colored")
+
 #: sleeping threshold (mm/s). `python -m benchmarks sleep` (6 seeds): the default pass 1.27x faster; the
 #: indices move by no more than a 1 pm shift of one particle moves them (benchmarks/RESULTS.md)
 SLEEP_SPEED_MM_S = 0.2
@@ -85,6 +88,7 @@ class SpreadConfig:
     seed: int = 0
     precision: str = "f64"
     arch: str = "cpu"
+    pair_list: str = "full"           # Simulation(pair_list=...): "full" | "half" | "colored"
     dt_fraction: float = 0.15
     settle_steps: int = 30000
     frames: int = 20
@@ -101,6 +105,8 @@ class SpreadConfig:
                 raise ValueError(f"{key} must be in [{lo:g}, {hi:g}] {unit}, got {v!r}")
         if self.precision not in ("f32", "f64"):
             raise ValueError(f"precision must be 'f32' or 'f64', got {self.precision!r}")
+        if self.pair_list not in PAIR_LISTS:
+            raise ValueError(f"pair_list must be one of {', '.join(PAIR_LISTS)}, got {self.pair_list!r}")
         if self.arch not in ("cpu", "gpu"):
             raise ValueError(f"arch must be 'cpu' or 'gpu', got {self.arch!r}")
         if self.gap_um < 1.5 * self.d50_um:
@@ -227,7 +233,7 @@ def build(c: SpreadConfig, failure_dir="."):
     sleep = (Sleep(speed=c.sleep_speed_mm_s * 1e-3, steps=c.sleep_steps, wake_distance=c.d50_um * 1e-6)
              if c.sleep_speed_mm_s > 0 else None)
     sim = td.Simulation(domain=dom, model=model, gravity=(0.0, 0.0, -9.81), precision=c.precision,
-                        failure_dir=failure_dir, sleep=sleep)
+                        failure_dir=failure_dir, sleep=sleep, pair_list=c.pair_list)
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(1, 0, 0), material=steel))
     sim.add_wall(td.Plane(point=(lay.x_hi, 0, 0), normal=(-1, 0, 0), material=steel))
@@ -249,7 +255,7 @@ def build(c: SpreadConfig, failure_dir="."):
 def supply_key(c: SpreadConfig) -> str:
     keys = ("roller_diameter_mm", "d50_um", "psd", "psd_spread", "gap_um", "supply_length_mm",
             "heap_height_um", "seed", "precision", "dt_fraction", "settle_steps", "length_mm",
-            "cohesion", "hamaker_scale", "charge_factor")
+            "cohesion", "hamaker_scale", "charge_factor", "pair_list")
     blob = json.dumps({k: getattr(c, k) for k in keys} | {"width": c.width}, sort_keys=True)
     if c.psd not in ("normal", "lognormal"):
         blob += hashlib.sha256(open(c.psd, "rb").read()).hexdigest()
