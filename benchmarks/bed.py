@@ -32,11 +32,12 @@ def parse_variant(text: str) -> dict:
     half, colored).
 
     ``half``: ``Simulation(pair_list="half")`` (half Verlet list with atomic adds); ``colored``:
-    ``pair_list="colored"`` (half list, slab colouring, no atomics), where the library has them."""
+    ``pair_list="colored"`` (half list, slab colouring, no atomics); ``full``: ``pair_list="full"``
+    (the gather), where the library has them. Without one of them the library's default list."""
     parts = [p.strip().lower() for p in text.split("+") if p.strip()]
     if not parts or parts[0] not in ROLLING_ALIASES:
         raise ValueError(f"variant {text!r}: must start with a rolling model {sorted(ROLLING_ALIASES)}")
-    terms = ("vdw", "charges", "sleep", "half", "colored")
+    terms = ("vdw", "charges", "sleep", "half", "colored", "full")
     v = {"rolling": ROLLING_ALIASES[parts[0]], **{k: False for k in terms}}
     for p in parts[1:]:
         if p not in terms:
@@ -61,7 +62,7 @@ def model(rolling="epsd", vdw=False, vdw_scale=1.0, g_scale=1.0, **kw):
 
 
 def simulation(positions, *, precision="f64", rolling="epsd", vdw=False, charges=False, sleep=False, half=False,
-               colored=False,
+               colored=False, full=False,
                vdw_scale=1.0, dt=scene.DT, gravity_factor=1.0, velocities=None, z_hi=None, radius=scene.RADIUS,
                g_scale=1.0, **sim_kw):
     """The bed scene as a Simulation: periodic x/y box of side ``box_length(N)``, steel floor z = 0, closed top
@@ -89,6 +90,8 @@ def simulation(positions, *, precision="f64", rolling="epsd", vdw=False, charges
         sim_kw["pair_list"] = "half"
     if colored:
         sim_kw["pair_list"] = "colored"
+    if full:
+        sim_kw["pair_list"] = "full"
     g = tuple(gravity_factor * c for c in scene.GRAVITY)
     sim = td.Simulation(domain=td.Box(lo=(0.0, 0.0, 0.0), hi=(L, L, z_hi), periodic=(True, True, False)),
                         model=m, gravity=g, dt=dt, precision=precision, **sim_kw)

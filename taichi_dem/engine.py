@@ -27,7 +27,11 @@ Pair lists (``Simulation(pair_list=...)``):
 * "colored": each pair once, without atomics: the particles are grouped in slabs one list range
   thick and the slabs of one colour (index mod 3) run in parallel, one colour after the other,
   so no two running tasks update the same particle. Deterministic on any number of threads;
-  meant for CPUs (a GPU wants more parallelism than slabs give).
+  meant for CPUs (a GPU wants more parallelism than slabs give). The default on a CPU.
+
+CPU paths: a parallel loop costs ~0.1 ms to start, so a small scene runs up to MAX_FUSED whole
+steps per kernel launch on one thread (:meth:`Engine.run_serial`); :class:`PathChooser` times
+this against the parallel kernels and keeps the faster. Both give the same bits.
 """
 
 import numpy as np
@@ -283,32 +287,37 @@ class Engine:
         return code, d2
 
     @ti.kernel
-    def run_serial(self, n: ti.i32, steps: ti.i32, dt: ti.f64, t0: ti.f64) -> ti.i32:
+    def run_serial(self, n: ti.i32, steps: ti.i32, dt: ti.f64, t0: ti.f64, hist_dt0: ti.f64,
+                   first: ti.i32) -> ti.i32:
         """Up to ``steps`` whole steps (full kick, drift, forces) in one launch on one thread, for
-        scenes too small to share out (see :meth:`forces`): no per-step launch or Python cost.
-        Stops after the drift of a step that needs a list rebuild or failed, before its forces.
-        Returns 8 · (steps whose drift ran) + that step's REBUILD/NAN/LEFT bits (0 if none).
-        The time is advanced by repeated addition, exactly as the host does it."""
+        scenes too small to share out (see :class:`PathChooser`): no per-step launch or Python
+        cost. ``first`` = 1: evaluate the forces at t0 first (history advanced by hist_dt0), as
+        :meth:`compute_forces` does. Stops after the drift of a step that needs a list rebuild
+        or failed, before its forces. Returns 8 · (steps whose drift ran) + that step's
+        REBUILD/NAN/LEFT bits (0 if none). Time advances by repeated addition, as on the host."""
         done = 0
         code = 0
         t = t0
         ti.loop_config(serialize=True)
-        for s in range(steps):
+        for s in range(steps + first):
             if code == 0:
-                self.bad_particle[None] = n
-                t_old = t
-                t = t + dt
-                max_d2 = 0.0
-                for i in range(n):
-                    c, d2 = self.advance(i, dt, dt, t_old)
-                    code |= c
-                    max_d2 = ti.max(max_d2, d2)
-                if max_d2 > 0.25 * self.skin * self.skin:
-                    code |= REBUILD
-                done += 1
+                hist = dt
+                if s < first:  # the forces of a step already drifted (or of the start)
+                    hist = hist_dt0
+                else:
+                    self.bad_particle[None] = n
+                    t_old = t
+                    t = t + dt
+                    max_d2 = 0.0
+                    for i in range(n):
+                        c, d2 = self.advance(i, dt, dt, t_old)
+                        code |= c
+                        max_d2 = ti.max(max_d2, d2)
+                    if max_d2 > 0.25 * self.skin * self.skin:
+                        code |= REBUILD
+                    done += 1
                 if code == 0:
-                    dtr = ti.cast(dt, self.real)
-                    self.rows_in_order(n, t, dtr, dtr)
+                    self.rows_in_order(n, t, ti.cast(dt, self.real), ti.cast(hist, self.real))
         return 8 * done + code
 
     # ------------------------------------------------------------------ sleeping
@@ -478,15 +487,10 @@ class Engine:
         :class:`PathChooser`)."""
         return self.path.serial
 
-    @ti.kernel
-    def compute_forces_serial(self, n: ti.i32, t: ti.f64, dt_: ti.f64, hist_dt_: ti.f64):
+    def compute_forces_serial(self, n: int, t: float, dt: float, hist_dt: float):
         """:meth:`compute_forces` on one thread, row after row (the half lists need neither
-        atomics nor colouring then)."""
-        dt = ti.cast(dt_, self.real)
-        hist_dt = ti.cast(hist_dt_, self.real)
-        ti.loop_config(serialize=True)
-        for _ in range(1):
-            self.rows_in_order(n, t, dt, hist_dt)
+        atomics nor colouring then): :meth:`run_serial` with no steps."""
+        self.run_serial(n, 0, dt, t, hist_dt, 1)
 
     @ti.func
     def rows_in_order(self, n, t, dt, hist_dt):

@@ -35,8 +35,9 @@ from .neighbor import OVERFLOW
 DEFAULT_DT_FRACTION = 0.15
 #: "full": gather over a full list (each pair evaluated twice, no atomics, pair forces cancel bit
 #: for bit); "half": half list, both particles updated with float atomics (order-dependent sums on
-#: a GPU); "colored": half list without atomics, slabs of one colour run in parallel (deterministic)
-PAIR_LISTS = ("full", "half", "colored")
+#: a GPU); "colored": half list without atomics, slabs of one colour run in parallel (deterministic);
+#: "auto" (the default): "colored" on a CPU (1.3-1.7x the gather there), "full" on a GPU
+PAIR_LISTS = ("auto", "full", "half", "colored")
 DEFAULT_SKIN_FRACTION = 0.2   # skin = 0.2 r_max (0.1 d_max)
 COULOMB_CUTOFF_DIAMETERS = 3.0  # default Coulomb cutoff, in largest diameters (centre distance)
 PARTICLE_KEYS = ("position", "velocity", "angular_velocity", "force", "torque", "radius",
@@ -85,7 +86,7 @@ class Simulation:
     None = 0.2 r_max), ``max_neighbors`` (list slots per particle; None = from the size
     ratio), ``backup_interval`` (steps between last-good-state copies), ``failure_dir``,
     ``pair_list`` (see :mod:`taichi_dem.engine`: "full" gather, "half" with atomics, "colored"
-    half list without atomics), ``cpu_serial`` (None: time the one-thread and the parallel path
+    half list without atomics, "auto" = colored on a CPU and full on a GPU), ``cpu_serial`` (None: time the one-thread and the parallel path
     and keep the faster, :class:`~taichi_dem.engine.PathChooser`; True/False: fix it; both give
     the same bits; ignored on a GPU).
     """
@@ -94,7 +95,7 @@ class Simulation:
                  precision: str = "f64", capacity: int | None = None, skin: float | None = None,
                  max_neighbors: int | None = None, backup_interval: int = 2000,
                  failure_dir: str = ".", max_far_neighbors: int | None = None, sleep: "Sleep | None" = None,
-                 pair_list: str = "full", cpu_serial: bool | None = None):
+                 pair_list: str = "auto", cpu_serial: bool | None = None):
         if not isinstance(domain, Box):
             raise ValueError("Simulation: domain must be a taichi_dem.Box")
         if not isinstance(model, ContactModel):
@@ -304,8 +305,8 @@ class Simulation:
         self._engine = Engine(cap, len(self.model.materials), self.model.pair_table(), self.model,
                               self.domain, self.walls, packed, self.real, self.gravity, skin, k, cell,
                               vdw_cutoff=self.vdw_cutoff(), coulomb_cutoff=qc, max_far_neighbors=k_far,
-                              sleep=self.sleep, half_list=self.pair_list == "half",
-                              colored=self.pair_list == "colored", cpu_serial=self.cpu_serial)
+                              sleep=self.sleep, half_list=self.pair_list_used() == "half",
+                              colored=self.pair_list_used() == "colored", cpu_serial=self.cpu_serial)
         self._engine_stale = False
         self._push_state()
         if old is not None:
@@ -346,6 +347,12 @@ class Simulation:
         self._host["position"] = e.x.to_numpy()[:n]
         self._host["velocity"] = e.v.to_numpy()[:n].astype(float)
         self._host["angular_velocity"] = e.w.to_numpy()[:n].astype(float)
+
+    def pair_list_used(self) -> str:
+        """The pair list the engine runs: ``pair_list``, with "auto" resolved for the active arch."""
+        if self.pair_list != "auto":
+            return self.pair_list
+        return "colored" if ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64) else "full"
 
     # ------------------------------------------------------------------ run
     def _ensure_ready(self):
@@ -396,7 +403,7 @@ class Simulation:
                         chunk = min(chunk, self.backup_interval - self.step % self.backup_interval)
                     if callback is not None and callback_interval:
                         chunk = min(chunk, callback_interval - s % callback_interval)
-                    r = e.run_serial(n, chunk, dt, self.time)
+                    r = e.run_serial(n, chunk, dt, self.time, 0.0, 0)
                     done, code = r >> 3, r & 7
                     for _ in range(done):
                         self.time += dt  # the same additions the kernel made
@@ -554,8 +561,15 @@ class Simulation:
             out[sl] = arr
             field.from_numpy(out)
 
-        put(e.nl.nb, ck["nb"], (k_new,))
-        put(e.nl.count, ck["nb_count"], ())
+        nb, count = np.asarray(ck["nb"]), np.asarray(ck["nb_count"])
+        rows = {"xi": np.asarray(ck["xi"])}
+        if "mr" in ck:
+            rows["mr"] = np.asarray(ck["mr"])
+        if _rows_are_half(nb, count) != e.half:  # written with the other kind of list
+            nb, count, rows = _convert_rows(nb, count, rows, e.half, k_new)
+            ck = dict(ck, xi=rows["xi"], **({"mr": rows["mr"]} if "mr" in rows else {}))
+        put(e.nl.nb, nb, (k_new,))
+        put(e.nl.count, count, ())
         put(e.x_ref, ck["x_ref"], (3,))
         put(e.xi, ck["xi"], (k_new, 3))
         nw = e.xi_w.shape[1]
@@ -585,3 +599,39 @@ class Simulation:
         self.step, self.time = int(ck["step"]), float(ck["time"])
         self._build_engine()
         self._restore_history(ck)
+
+
+def _rows_are_half(nb, count) -> bool:
+    """A half list holds each pair once, in the row of its lower index; a full list both ways."""
+    i = np.repeat(np.arange(len(count)), count)
+    j = nb[np.arange(nb.shape[1])[None, :] < count[:, None]]
+    return not np.any(j < i)
+
+
+def _convert_rows(nb, count, rows, to_half, k):
+    """List rows and their history (xi, mr: the pair's state seen from the row's particle) from a
+    full list to a half one (keep j > i) or back (add j's row, history negated, as the gather
+    sees it from j). For restoring a checkpoint into a Simulation with another ``pair_list``."""
+    n = len(count)
+    pairs = [(i, int(nb[i, q]), q) for i in range(n) for q in range(int(count[i]))]
+    new_nb = np.zeros((n, k), dtype=nb.dtype)
+    new_count = np.zeros(n, dtype=count.dtype)
+    new_rows = {name: np.zeros((n, k, 3), dtype=a.dtype) for name, a in rows.items()}
+
+    def add(i, j, src, sign):
+        c = new_count[i]
+        if c >= k:
+            raise ValueError(f"restore: particle {i} needs more than {k} neighbour slots in the "
+                             "converted list; raise Simulation(max_neighbors=...)")
+        new_nb[i, c] = j
+        for name, a in rows.items():
+            new_rows[name][i, c] = sign * a[src]
+        new_count[i] = c + 1
+
+    for i, j, q in pairs:
+        if j > i:
+            add(i, j, (i, q), 1)
+            if not to_half:
+                add(j, i, (i, q), -1)
+    return new_nb, new_count, new_rows
+

@@ -41,9 +41,11 @@ def test_momentum_conserved_in_dense_periodic_cloud(table1, precision, tol):
     assert np.abs(f.sum(0)).max() <= tol * np.abs(f).sum(0).max()
 
 
-def test_neighbour_list_matches_brute_force(table1):
+@pytest.mark.parametrize("pair_list", ["full", "colored"])
+def test_neighbour_list_matches_brute_force(table1, pair_list):
     powder, steel = table1
     sim = dense_cloud(powder, steel, "f64", n=300, seed=3)
+    sim.pair_list = pair_list
     sim.run(steps=1)
     e = sim._engine
     n = sim.n_particles
@@ -58,6 +60,8 @@ def test_neighbour_list_matches_brute_force(table1):
     dist = np.linalg.norm(d, axis=2)
     want = dist < rad[:, None] + rad[None, :] + e.skin
     np.fill_diagonal(want, False)
+    if pair_list != "full":  # half list: each pair once, in the row of the lower index
+        want &= np.arange(n)[None, :] > np.arange(n)[:, None]
     for i in range(n):
         got = set(nb[i, :cnt[i]].tolist())
         assert got == set(np.flatnonzero(want[i]).tolist()), f"particle {i}"
@@ -206,6 +210,7 @@ def test_half_list_with_atomics_agrees_with_gather(table1):
     powder, steel = table1
     a = dense_cloud(powder, steel, "f64", seed=11)
     b = dense_cloud(powder, steel, "f64", seed=11)
+    a.pair_list = "full"
     b.pair_list = "half"
     a.run(steps=50)
     b.run(steps=50)
@@ -276,3 +281,45 @@ def test_serial_fused_steps_equal_the_parallel_kernels_bit_for_bit(table1, pair_
     for k in ("position", "velocity", "angular_velocity", "force", "torque"):
         np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
         np.testing.assert_array_equal(sa[k], sc[k], err_msg=k)
+
+
+@pytest.mark.parametrize("src,dst", [("full", "colored"), ("colored", "full")])
+def test_checkpoint_restores_into_the_other_kind_of_list(table1, src, dst):
+    """A checkpoint keeps its contact history when restored into a Simulation with the other
+    kind of list (full rows <-> half rows, history negated for the mirrored row)."""
+    powder, steel = table1
+
+    def make(pl):
+        s = dense_cloud(powder, steel, "f64", seed=3, rolling="epsd")
+        s.pair_list = pl
+        return s
+
+    a = make(src)
+    a.run(steps=60)
+    ck = a.checkpoint()
+    assert np.abs(ck["xi"]).max() > 0  # there is history to carry
+    b, c = make(dst), make(dst)
+    b.restore(ck)
+    c.restore(dict(ck, xi=np.zeros_like(ck["xi"]), mr=np.zeros_like(ck["mr"])))  # history lost
+    for s in (a, b, c):
+        s.run(steps=30)
+    sa, sb, sc = a.state(), b.state(), c.state()
+    scale = np.abs(sa["force"]).max()
+    assert np.abs(sa["force"] - sb["force"]).max() < 1e-9 * scale
+    assert np.abs(sa["torque"] - sb["torque"]).max() < 1e-9 * np.abs(sa["torque"]).max()
+    assert np.abs(sa["torque"] - sc["torque"]).max() > 1e-3 * np.abs(sa["torque"]).max()  # the test can fail
+
+
+def test_auto_pair_list_is_the_coloured_half_list_on_a_cpu(table1):
+    from taichi_dem.scenes import spreading
+    from taichi_dem.simulation import PAIR_LISTS
+
+    assert spreading.PAIR_LISTS == PAIR_LISTS  # configs validate without importing Taichi
+    powder, steel = table1
+    sim = dense_cloud(powder, steel, "f64")
+    assert sim.pair_list == "auto" and sim.pair_list_used() == "colored"
+    sim.run(steps=2)
+    assert sim._engine.colored and sim._engine.half
+    with pytest.raises(ValueError, match="pair_list"):
+        td.Simulation(domain=td.Box(lo=(0, 0, 0), hi=(1, 1, 1)), model=model_for(powder, steel),
+                      pair_list="fastest")

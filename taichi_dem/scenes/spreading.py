@@ -57,7 +57,7 @@ RANGES = {
 
 
 #: = taichi_dem.simulation.PAIR_LISTS (repeated so that configs validate without importing Taichi)
-PAIR_LISTS = ("full", "half", "colored")
+PAIR_LISTS = ("auto", "full", "half", "colored")
 
 #: sleeping threshold (mm/s). `python -m benchmarks sleep` (6 seeds): the default pass 1.27x faster; the
 #: indices move by no more than a 1 pm shift of one particle moves them (benchmarks/RESULTS.md)
@@ -88,7 +88,7 @@ class SpreadConfig:
     seed: int = 0
     precision: str = "f64"
     arch: str = "cpu"
-    pair_list: str = "full"           # Simulation(pair_list=...): "full" | "half" | "colored"
+    pair_list: str = "auto"           # Simulation(pair_list=...): "auto" | "full" | "half" | "colored"
     dt_fraction: float = 0.15
     settle_steps: int = 30000
     frames: int = 20
