@@ -76,6 +76,7 @@ class PathChooser:
         self.cost = {True: None, False: None}  # seconds per step of each path, last measured
         self.current, self.phase, self.left = True, "probe", self.PROBE
         self._steps, self._secs = 0, 0.0
+        self._warm = {True: False, False: False}
 
     @property
     def serial(self) -> bool:
@@ -87,6 +88,9 @@ class PathChooser:
 
     def record(self, steps: int, secs: float):
         if self.fixed is not None or steps <= 0:
+            return
+        if not self._warm[self.current]:  # a path's first launch compiles its kernels: not timed
+            self._warm[self.current] = True
             return
         self._steps += steps
         self._secs += secs

@@ -323,3 +323,23 @@ def test_auto_pair_list_is_the_coloured_half_list_on_a_cpu(table1):
     with pytest.raises(ValueError, match="pair_list"):
         td.Simulation(domain=td.Box(lo=(0, 0, 0), hi=(1, 1, 1)), model=model_for(powder, steel),
                       pair_list="fastest")
+
+
+def test_path_chooser_keeps_the_faster_path_and_ignores_compile_time():
+    from taichi_dem.engine import PathChooser
+
+    p = PathChooser()
+    p.PROBE, p.HOLD = 3, 10
+    p.left = p.PROBE
+    cost = {True: 2.0, False: 1.0}  # the parallel path is faster
+    seq = []
+    for k in range(40):
+        c = p.serial
+        seq.append("s" if c else "p")
+        compile_time = 50.0 if k in (0, 4) else 0.0  # each path's first launch
+        p.record(1, cost[c] + compile_time)
+    assert "".join(seq) == "ssss" + "pppp" + "p" * 10 + "sss" + "p" * 10 + "sss" + "p" * 6
+    assert p.cost == cost
+    fixed = PathChooser(fixed=True)
+    fixed.record(5, 1.0)
+    assert fixed.serial and fixed.cost[True] is None
