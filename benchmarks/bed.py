@@ -149,8 +149,30 @@ def cache_dir(out, scale: float) -> Path:
     return base if scale == 1.0 else base / f"quick_settle_x{scale:g}"
 
 
-def settled_bed(n: int, *, out=None, seed=0, settler="taichi", arch="cpu", scale=1.0, log=print):
-    """Positions of the settled bed of N spheres, from the cache or settled now; returns (positions, settled_by)."""
+def tile_bed(positions, n0: int, m: int) -> np.ndarray:
+    """The settled bed of ``n0`` spheres repeated m × m times over the periodic x/y footprint: a bed of
+    m² n0 spheres in the footprint of side m · box_length(n0) = box_length(m² n0). Every sphere sees
+    the neighbours it saw across the small bed's periodic sides, so the tiled bed is settled too."""
+    p = np.asarray(positions, dtype=np.float64)
+    L0 = scene.box_length(n0)
+    L = scene.box_length(n0 * m * m)
+    tiles = [p + np.array([a * L0, b * L0, 0.0]) for a in range(m) for b in range(m)]
+    out = np.concatenate(tiles)
+    out[:, :2] = np.mod(out[:, :2], L)
+    return out
+
+
+def settled_bed(n: int, *, out=None, seed=0, settler="taichi", arch="cpu", scale=1.0, log=print,
+                tile_from: int | None = None):
+    """Positions of the settled bed of N spheres, from the cache or settled now; returns (positions, settled_by).
+
+    ``tile_from`` = n0: if N = m² n0 (m ≥ 2), tile the settled n0 bed m × m instead (:func:`tile_bed`): a
+    1M bed in seconds instead of hours of settling."""
+    if tile_from and n > tile_from:
+        m = int(round(math.sqrt(n / tile_from)))
+        if m >= 2 and m * m * tile_from == n:
+            p0, by = settled_bed(tile_from, out=out, seed=seed, settler=settler, arch=arch, scale=scale, log=log)
+            return tile_bed(p0, tile_from, m), f"{by}, N={tile_from} tiled {m}x{m}"
     d = cache_dir(out, scale)
     path = scene.settled_cache_path(n, seed, d)
     fn = None

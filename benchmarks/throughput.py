@@ -59,6 +59,9 @@ def add_arguments(p: argparse.ArgumentParser):
                    help="code that settles a bed missing from the cache")
     p.add_argument("--settle-scale", type=float, default=1.0,
                    help="(tests only) scale the settling steps; != 1 caches the bed in its own folder")
+    p.add_argument("--tile-from", type=int, default=None, metavar="N0",
+                   help="build each bed of N = m² N0 spheres (m >= 2) by tiling the settled N0 bed m x m over the "
+                        "periodic footprint instead of settling it (e.g. --n 1000000 --tile-from 10000)")
     p.add_argument("--peers", action="store_true", help="also time LIGGGHTS (1 and 2 MPI ranks) on the same bed")
     p.add_argument("--peer-ranks", default="1,2")
     p.add_argument("--out", default=None, help="output folder (default benchmarks/out)")
@@ -385,7 +388,7 @@ def run(args, argv=None) -> int:
         if n not in beds:
             try:
                 beds[n] = bed.settled_bed(n, out=args.out, seed=args.seed, settler=args.settler, arch=args.arch,
-                                          scale=args.settle_scale)
+                                          scale=args.settle_scale, tile_from=args.tile_from)
                 summ = scene.bed_summary(beds[n][0], n=n)
                 print(f"  N={n}: settled bed by {beds[n][1]}: phi={summ['phi']:.4f} Z={summ['Z']:.3f}")
                 if args.peers:

@@ -144,3 +144,27 @@ def test_accuracy_spread_sweep_tiny(out):
     assert len(r) == 2 and all(x["status"] == "ok" for x in r), r
     ref = [x for x in r if x["reference"] == "True"]
     assert len(ref) == 1 and float(ref[0]["dt_fraction"]) == 0.15
+
+
+def test_tiled_bed_has_the_small_beds_neighbours():
+    """A bed tiled m x m over the periodic footprint: every sphere has the neighbours (minimum image)
+    it had in the small bed, so the pair-distance list is the small one's, m² times."""
+    import numpy as np
+
+    from benchmarks import bed
+    from benchmarks.peers import bed_scene as scene
+
+    n0, m = 200, 3
+    L0 = scene.box_length(n0)
+    rng = np.random.default_rng(0)
+    p0 = np.column_stack([rng.uniform(0, L0, (n0, 2)), rng.uniform(0, 4 * L0, n0)])
+    p = bed.tile_bed(p0, n0, m)
+    L = scene.box_length(n0 * m * m)
+    assert p.shape == (n0 * m * m, 3) and np.all((p[:, :2] >= 0) & (p[:, :2] < L))
+    cut = 0.3 * L0
+    _, d0 = bed.pairs_xy(p0, L0, cut)
+    _, d = bed.pairs_xy(p, L, cut)
+    r0 = np.sort(np.linalg.norm(d0, axis=1))
+    r = np.sort(np.linalg.norm(d, axis=1))
+    assert len(r) == m * m * len(r0) > 0
+    np.testing.assert_allclose(r, np.repeat(r0, m * m), rtol=0, atol=1e-12 * L)
