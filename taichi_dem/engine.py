@@ -69,10 +69,13 @@ class PathChooser:
     a spreading heap moves, a bed settles). A parallel loop costs ~0.1 ms to start on the CPU, so
     below a few thousand particles one thread wins; on a GPU the parallel path always does."""
 
-    PROBE, HOLD = 200, 20000
+    PROBE, HOLD = 200, 20000  # at most; ~2e6 particle-steps per probe for large scenes
 
-    def __init__(self, fixed=None):
+    def __init__(self, fixed=None, n=0):
         self.fixed = fixed
+        if n > 0:  # a probe of the slower path costs ~1 % of the steps, whatever the size
+            self.PROBE = max(20, min(self.PROBE, 2_000_000 // n))
+            self.HOLD = 100 * self.PROBE
         self.cost = {True: None, False: None}  # seconds per step of each path, last measured
         self.current, self.phase, self.left = True, "probe", self.PROBE
         self._steps, self._secs = 0, 0.0
@@ -83,8 +86,10 @@ class PathChooser:
         return self.fixed if self.fixed is not None else self.current
 
     def budget(self) -> int:
-        """Steps until the next decision (a cap on the next chunk)."""
-        return self.left if self.fixed is None else 1 << 30
+        """Steps until the next decision (a cap on the next chunk); 1 for a path's first, untimed launch."""
+        if self.fixed is not None:
+            return 1 << 30
+        return self.left if self._warm[self.current] else 1
 
     def record(self, steps: int, secs: float):
         if self.fixed is not None or steps <= 0:
@@ -198,7 +203,7 @@ class Engine:
             cpu_serial = False
         elif cfg.cpu_max_num_threads == 1 or self.capacity < SERIAL_BELOW:
             cpu_serial = True if cpu_serial is None else cpu_serial
-        self.path = PathChooser(cpu_serial)
+        self.path = PathChooser(cpu_serial, self.capacity)
         self.nl = NeighborList(cap, self.K, domain.lo, domain.hi, domain.periodic, cell_size,
                                contact_extra=self.vdw_cutoff,
                                far_range=self.coulomb_cutoff + self.skin if self.coulomb else 0.0,

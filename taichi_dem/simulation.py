@@ -87,9 +87,10 @@ class Simulation:
     None = 0.2 r_max), ``max_neighbors`` (list slots per particle; None = from the size
     ratio), ``backup_interval`` (steps between last-good-state copies), ``failure_dir``,
     ``pair_list`` (see :mod:`taichi_dem.engine`: "full" gather, "half" with atomics, "colored"
-    half list without atomics, "auto" = colored on a CPU and full on a GPU), ``cpu_serial`` (None: time the one-thread and the parallel path
-    and keep the faster, :class:`~taichi_dem.engine.PathChooser`; True/False: fix it; both give
-    the same bits; ignored on a GPU).
+    half list without atomics, "auto" = colored on a CPU and full on a GPU), ``cpu_serial``
+    (None: time the one-thread and the parallel path and keep the faster,
+    :class:`~taichi_dem.engine.PathChooser`; True/False: fix it; both give the same bits;
+    ignored on a GPU).
     """
 
     def __init__(self, domain: Box, model: ContactModel, gravity=(0.0, 0.0, -9.81), dt=None,

@@ -340,6 +340,9 @@ def test_path_chooser_keeps_the_faster_path_and_ignores_compile_time():
         p.record(1, cost[c] + compile_time)
     assert "".join(seq) == "ssss" + "pppp" + "p" * 10 + "sss" + "p" * 10 + "sss" + "p" * 6
     assert p.cost == cost
+    big = PathChooser(n=1_000_000)  # probes of ~2e6 particle-steps, at least 20 steps
+    assert (big.PROBE, big.HOLD, big.budget()) == (20, 2000, 1)  # first launch: one untimed step
+    assert PathChooser(n=10_000).PROBE == 200
     fixed = PathChooser(fixed=True)
     fixed.record(5, 1.0)
     assert fixed.serial and fixed.cost[True] is None
