@@ -44,6 +44,17 @@ def test_cli_bad_flag_exits_2(capsys):
 
     assert main(["spread", "--ratio", "9"]) == 2
     assert "--ratio (ratio) must be in" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # argparse choices
+        main(["spread", "--pair-list", "fastest"])
+    assert exc.value.code == 2
+    assert "--pair-list" in capsys.readouterr().err
+
+
+def test_spread_config_rejects_an_unknown_pair_list():
+    from taichi_dem.scenes.spreading import SpreadConfig
+
+    with pytest.raises(ValueError, match="pair_list must be one of auto, full, half, colored"):
+        SpreadConfig(pair_list="fastest").validate()
 
 
 @pytest.mark.slow

@@ -15,8 +15,11 @@ FLAGS = [  # flag, config key, type, help
     ("--precision", "precision", str, "f32 or f64 (positions are f64 in both)"),
     ("--arch", "arch", str, "cpu or gpu"),
     ("--sleep-speed", "sleep_speed_mm_s", float, "particles slower than this in mm/s for 2000 steps sleep; "
-     "0 = never (default 0.2: the default pass 1.27x faster, benchmarks/RESULTS.md)"),
+     "0 = never (default 0.2: the default pass 1.38x faster, benchmarks/RESULTS.md)"),
+    ("--pair-list", "pair_list", str, "contact pair list: auto (default: colored on a CPU, full on a GPU), "
+     "full (gather), half (atomics) or colored"),
 ]
+CHOICES = {"precision": ["f32", "f64"], "arch": ["cpu", "gpu"], "pair_list": ["auto", "full", "half", "colored"]}
 
 
 def _main(args):
@@ -64,7 +67,7 @@ def register(sub):
         "CPU-sized domain. Outputs: metrics.json, config.toml, ParaView frames (.vtp/.pvd), PNG figures, "
         "checkpoint.npz.")
     for flag, key, typ, hlp in FLAGS:
-        kw = dict(choices=["f32", "f64"]) if key == "precision" else dict(choices=["cpu", "gpu"]) if key == "arch" else {}
+        kw = dict(choices=CHOICES[key]) if key in CHOICES else {}
         p.add_argument(flag, dest=key, type=typ, default=None, help=hlp, **kw)
     p.add_argument("--config", help="TOML file with any SpreadConfig key (section [spread]); flags override it")
     p.add_argument("--out", help="output folder (default: a new folder under runs/)")
