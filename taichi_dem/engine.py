@@ -490,7 +490,7 @@ class Engine:
         else:
             self.particle_forces(i, t, dt, hist_dt)
 
-    def serial(self, n: int) -> bool:
+    def serial(self) -> bool:
         """Run this stretch on one thread (:meth:`run_serial`, :meth:`compute_forces_serial`)?
         The two paths give the same bits, so this is a speed decision only (see
         :class:`PathChooser`)."""
@@ -519,7 +519,7 @@ class Engine:
     def forces(self, n: int, t: float, dt: float, hist_dt: float):
         """Evaluate forces and torques at time t (see :meth:`compute_forces`), serially where
         :meth:`serial` says so."""
-        if self.serial(n):
+        if self.serial():
             self.compute_forces_serial(n, t, dt, hist_dt)
         else:
             self.compute_forces(n, t, dt, hist_dt)

@@ -398,8 +398,7 @@ class Simulation:
             s = 0
             while s < steps:
                 t0 = _time.perf_counter()
-                serial = e.serial(n)
-                if self._kicked and serial:  # many steps per launch, on one thread
+                if self._kicked and e.serial():  # many steps per launch, on one thread
                     chunk = min(steps - s, MAX_FUSED, e.path.budget())
                     if self.backup_interval:
                         chunk = min(chunk, self.backup_interval - self.step % self.backup_interval)

@@ -273,7 +273,7 @@ def test_serial_fused_steps_equal_the_parallel_kernels_bit_for_bit(table1, pair_
         return s
 
     a, b, c = run(False), run(True), run(None, probe=(7, 23))
-    assert not a._engine.serial(400) and b._engine.serial(400)
+    assert not a._engine.serial() and b._engine.serial()
     assert c._engine.path.cost[True] is not None and c._engine.path.cost[False] is not None
     assert a.n_rebuilds == b.n_rebuilds and a.n_rebuilds > 1
     assert a.step == b.step == c.step and a.time == b.time == c.time
