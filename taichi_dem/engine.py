@@ -525,6 +525,19 @@ class Engine:
             self.compute_forces(n, t, dt, hist_dt)
 
     @ti.func
+    def store_history(self, i, k, xi, mr, wall: ti.template()):
+        """Write one contact's tangential (and, with EPSD, rolling) history: list slot k of particle
+        i, or its wall slot k."""
+        if ti.static(wall):
+            self.xi_w[i, k] = xi
+            if ti.static(self.rolling == EPSD):
+                self.mr_w[i, k] = mr
+        else:
+            self.xi[i, k] = xi
+            if ti.static(self.rolling == EPSD):
+                self.mr[i, k] = mr
+
+    @ti.func
     def scatter(self, fld: ti.template(), j, value):
         """fld[j] += value in the half-list modes: atomic, or a plain update when slabs are coloured."""
         if ti.static(self.colored):
@@ -607,13 +620,9 @@ class Engine:
                 if ti.static(self.half):
                     self.scatter(self.f, j, -fc)
                     self.scatter(self.t, j, rj * tt - m_roll)
-                self.xi[i, k] = h
-                if ti.static(self.rolling == EPSD):
-                    self.mr[i, k] = mr
+                self.store_history(i, k, h, mr, False)
             else:
-                self.xi[i, k] = zero3
-                if ti.static(self.rolling == EPSD):
-                    self.mr[i, k] = zero3
+                self.store_history(i, k, zero3, zero3, False)
         if ti.static(self.coulomb):
             qi = self.charge[i]
             for k in range(self.nl.count_far[i]):
@@ -653,13 +662,9 @@ class Engine:
                                                     inertia_r, self.xi_w[i, w], mr, dt, hist_dt, f_coh_w)
                     force += fc
                     torque += ri * tt + m_roll
-                    self.xi_w[i, w] = hist
-                    if ti.static(self.rolling == EPSD):
-                        self.mr_w[i, w] = mr
+                    self.store_history(i, w, hist, mr, True)
                 else:
-                    self.xi_w[i, w] = zero3
-                    if ti.static(self.rolling == EPSD):
-                        self.mr_w[i, w] = zero3
+                    self.store_history(i, w, zero3, zero3, True)
         if ti.static(self.half):
             self.scatter(self.f, i, force)
             self.scatter(self.t, i, torque)
