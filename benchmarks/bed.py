@@ -27,17 +27,23 @@ ROLLING_ALIASES = {"none": "none", "ct": "constant_torque", "cdt": "constant_tor
 LIGGGHTS_ROLLING = {"epsd": "epsd2", "constant_torque": "cdt"}
 
 
+TERMS = ("vdw", "charges", "sleep", "half", "colored", "full", "noteam", "serial")
+
+
 def parse_variant(text: str) -> dict:
     """'epsd', 'constant_torque+vdw', 'epsd+vdw+charges+half', 'none' ... -> dict(rolling, vdw, charges, sleep,
     half, colored).
 
     ``half``: ``Simulation(pair_list="half")`` (half Verlet list with atomic adds); ``colored``:
     ``pair_list="colored"`` (half list, slab colouring, no atomics); ``full``: ``pair_list="full"``
-    (the gather), where the library has them. Without one of them the library's default list."""
+    (the gather), where the library has them. Without one of them the library's default list.
+    ``noteam``: ``Simulation(cpu_team=False)`` (one launch per parallel loop); ``serial``:
+    ``cpu_serial=True`` (one thread, many steps per launch). Every term is a keyword of
+    :func:`simulation`."""
     parts = [p.strip().lower() for p in text.split("+") if p.strip()]
     if not parts or parts[0] not in ROLLING_ALIASES:
         raise ValueError(f"variant {text!r}: must start with a rolling model {sorted(ROLLING_ALIASES)}")
-    terms = ("vdw", "charges", "sleep", "half", "colored", "full")
+    terms = TERMS
     v = {"rolling": ROLLING_ALIASES[parts[0]], **{k: False for k in terms}}
     for p in parts[1:]:
         if p not in terms:
@@ -62,7 +68,7 @@ def model(rolling="epsd", vdw=False, vdw_scale=1.0, g_scale=1.0, **kw):
 
 
 def simulation(positions, *, precision="f64", rolling="epsd", vdw=False, charges=False, sleep=False, half=False,
-               colored=False, full=False,
+               colored=False, full=False, noteam=False, serial=False,
                vdw_scale=1.0, dt=scene.DT, gravity_factor=1.0, velocities=None, z_hi=None, radius=scene.RADIUS,
                g_scale=1.0, **sim_kw):
     """The bed scene as a Simulation: periodic x/y box of side ``box_length(N)``, steel floor z = 0, closed top
@@ -92,6 +98,10 @@ def simulation(positions, *, precision="f64", rolling="epsd", vdw=False, charges
         sim_kw["pair_list"] = "colored"
     if full:
         sim_kw["pair_list"] = "full"
+    if noteam:
+        sim_kw["cpu_team"] = False
+    if serial:
+        sim_kw["cpu_serial"] = True
     g = tuple(gravity_factor * c for c in scene.GRAVITY)
     sim = td.Simulation(domain=td.Box(lo=(0.0, 0.0, 0.0), hi=(L, L, z_hi), periodic=(True, True, False)),
                         model=m, gravity=g, dt=dt, precision=precision, **sim_kw)

@@ -18,7 +18,9 @@ Per case (N × precision × variant), after ``--warmup`` steps (compilation, fir
 
 Variants: a rolling model (``epsd``, ``constant_torque``, ``none``) plus terms: ``+vdw`` (Table 1 Hamaker
 constants, ``--vdw-scale``, default 1 = smooth spheres), ``+charges`` (Table 1 tribo-charge), ``+sleep``
-(``Simulation(sleep=Sleep())``), ``+half`` (``Simulation(pair_list="half")``: half list, atomic adds).
+(``Simulation(sleep=Sleep())``), ``+half`` / ``+colored`` / ``+full`` (``Simulation(pair_list=...)``),
+``+noteam`` (``cpu_team=False``: one launch per parallel loop), ``+serial`` (``cpu_serial=True``). Each row
+records the pair list and CPU path the engine really ran (``pair_list``, ``path``).
 ``--variants`` run at every N; ``--term-variants`` (the terms switched on/off) only at ``--term-n``.
 """
 from __future__ import annotations
@@ -164,7 +166,8 @@ def time_phases(sim, reps: int) -> dict:
     try:
         out["build"] = timed(lambda: e.nl.build(n, e.x, e.radius, e.skin))
         out["remap"] = timed(lambda: e.remap_history(n))
-        out["forces"] = timed(lambda: e.compute_forces(n, sim.time, dt, dt))
+        forces = getattr(e, "forces", e.compute_forces)  # the path the run used (team, serial or parallel)
+        out["forces"] = timed(lambda: forces(n, sim.time, dt, dt))
         try:
             out["integrate"] = timed(lambda: e.integrate(n, dt, dt, sim.time))
         except Exception:  # older engines: integrate(n, kick, dt)
@@ -174,15 +177,20 @@ def time_phases(sim, reps: int) -> dict:
     return out
 
 
+def engine_path(e) -> str:
+    """Which path ran the last steps: "serial" (one thread, fused), "team" (CPU team, fused) or "parallel"."""
+    if e.serial():
+        return "serial"
+    return "team" if getattr(e, "team", False) else "parallel"
+
+
 def run_case(n, prec, variant, settled, args, log=print) -> dict:
     row = {"code": "taichi_dem", "N": n, "precision": prec, "variant": variant["name"], "arch": args.arch,
            "steps": args.steps, "status": "ok"}
     try:
         common.init_taichi(args.arch)
-        sim = bed.simulation(settled, precision=prec, rolling=variant["rolling"], vdw=variant["vdw"],
-                             charges=variant["charges"], sleep=variant["sleep"], half=variant["half"],
-                             colored=variant.get("colored", False),
-                             vdw_scale=args.vdw_scale)
+        sim = bed.simulation(settled, precision=prec, rolling=variant["rolling"], vdw_scale=args.vdw_scale,
+                             **{k: variant[k] for k in bed.TERMS})
         with common.Stopwatch() as sw:
             sim.run(steps=args.warmup)
         row["warmup_s"] = sw.s
@@ -210,6 +218,7 @@ def run_case(n, prec, variant, settled, args, log=print) -> dict:
             ns_per_particle_step=wall / (n * args.steps) * 1e9,
             rebuilds=rebuilds[k], bytes_per_particle=total_b / cap, bytes_per_particle_fields=pp_b / cap,
             engine_MB=total_b / 2**20, K=getattr(sim._engine, "K", None),
+            pair_list=sim.pair_list_used(), path=engine_path(sim._engine),
             phi_after=summ["phi"], Z_after=summ["Z"], Z_bulk_after=summ["Z_bulk"], rattlers_after=summ["rattlers"],
             v_max_after=float(np.sqrt(np.einsum("ij,ij->i", s["velocity"], s["velocity"]).max())),
         )
@@ -306,6 +315,7 @@ def growth(rows) -> list[dict]:
 
 
 COLUMNS = [("code", "code", ""), ("N", "N", ""), ("precision", "prec", ""), ("variant", "variant", ""),
+           ("pair_list", "list", ""), ("path", "path", ""),
            ("particle_steps_per_s", "p-steps/s", ".3e"), ("contact_steps_per_s", "c-steps/s", ".3e"),
            ("ns_per_particle_step", "ns/p-step", ".1f"), ("bytes_per_particle", "B/particle", ".0f"),
            ("t_forces_us", "forces us", ".0f"), ("t_integrate_us", "integ us", ".0f"),

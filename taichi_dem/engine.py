@@ -29,9 +29,13 @@ Pair lists (``Simulation(pair_list=...)``):
   so no two running tasks update the same particle. Deterministic on any number of threads;
   meant for CPUs (a GPU wants more parallelism than slabs give). The default on a CPU.
 
-CPU paths: a parallel loop costs ~0.1 ms to start, so a small scene runs up to MAX_FUSED whole
-steps per kernel launch on one thread (:meth:`Engine.run_serial`); :class:`PathChooser` times
-this against the parallel kernels and keeps the faster. Both give the same bits.
+CPU paths: a parallel loop costs ~0.1 ms to start (the thread pool's workers are woken), and a
+step has four of them (integrate, three colours). So on a CPU the parallel path is a *team*
+(:meth:`Engine.run_team`): one launch runs up to MAX_FUSED whole steps on all Taichi threads,
+which stay in the kernel and meet at spin barriers between the phases (~1 µs each) and share
+each phase's work through atomic tickets. A small scene runs the same steps on one thread
+(:meth:`Engine.run_serial`); :class:`PathChooser` times the two and keeps the faster. All paths
+give the same bits.
 """
 
 import numpy as np
@@ -47,7 +51,20 @@ from .walls import wall_geometry
 REBUILD, NAN, LEFT_DOMAIN = 1, 2, 4
 SPREAD = 1024  # loop iterations per slab in the coloured force loop (see compute_forces)
 SERIAL_BELOW = 2048  # fewer particles (capacity): always one thread on a CPU (see PathChooser)
-MAX_FUSED = 1000  # most steps per run_serial launch (keeps Ctrl-C and progress responsive)
+MAX_FUSED = 1000  # most steps per run_serial/run_team launch (keeps Ctrl-C and progress responsive)
+TEAM_STRIDE = 1024  # loop iterations between two team workers (Taichi's CPU blocks are <= 1024)
+TEAM_CHUNK = 256  # particles per work ticket in the team's integrate and gather phases
+TEAM_SPIN_LIMIT = 2_000_000_000  # spins (~10 s) before a team barrier gives up (TEAM_FAILED)
+TEAM_FAILED = -1  # run_team's result when a barrier timed out
+
+
+class TeamTimeout(RuntimeError):
+    """A CPU team worker never reached a barrier (fewer pool threads than workers)."""
+
+
+def team_threads() -> int:
+    """Workers of a CPU team: one per thread of Taichi's pool (``cpu_max_num_threads``)."""
+    return int(ti.lang.impl.current_cfg().cpu_max_num_threads)
 
 
 @ti.func
@@ -116,11 +133,14 @@ class PathChooser:
 class Engine:
     def __init__(self, capacity, n_materials, pair_table, model, domain, walls, wall_packed,
                  real, gravity, skin, max_neighbors, cell_size, vdw_cutoff=0.0, coulomb_cutoff=0.0,
-                 max_far_neighbors=0, sleep=None, half_list=False, colored=False, cpu_serial=None):
+                 max_far_neighbors=0, sleep=None, half_list=False, colored=False, cpu_serial=None,
+                 cpu_team=True):
         """``vdw_cutoff`` > 0 compiles the van der Waals term in, ``coulomb_cutoff`` > 0 the charges
         (and the image charges on conducting walls); 0 leaves them out of the kernels.
         ``sleep``: None, or a :class:`~taichi_dem.simulation.Sleep` (compiled in only then).
-        ``cpu_serial``: True/False fixes the CPU path, None lets :class:`PathChooser` time both."""
+        ``cpu_serial``: True/False fixes the CPU path, None lets :class:`PathChooser` time both.
+        ``cpu_team``: on a CPU with several Taichi threads, run the parallel path as a team
+        (:meth:`run_team`); False: one launch per loop, as on a GPU."""
         self.capacity = int(capacity)
         self.real = real
         self.model = model
@@ -204,6 +224,15 @@ class Engine:
         elif cfg.cpu_max_num_threads == 1 or self.capacity < SERIAL_BELOW:
             cpu_serial = True if cpu_serial is None else cpu_serial
         self.path = PathChooser(cpu_serial, self.capacity)
+        self.team_size = team_threads() if on_cpu else 1
+        self.team = bool(cpu_team) and self.team_size >= 2
+        if self.team:
+            self.team_bar = ti.field(ti.i32, shape=())      # barrier arrivals (monotonic per launch)
+            self.team_ticket = ti.field(ti.i32, shape=2)    # work tickets, one per phase parity
+            self.team_code = ti.field(ti.i32, shape=self.team_size)
+            self.team_d2 = ti.field(ti.f64, shape=self.team_size)
+            self.team_fail = ti.field(ti.i32, shape=())
+            self.team_out = ti.field(ti.i32, shape=())
         self.nl = NeighborList(cap, self.K, domain.lo, domain.hi, domain.periodic, cell_size,
                                contact_extra=self.vdw_cutoff,
                                far_range=self.coulomb_cutoff + self.skin if self.coulomb else 0.0,
@@ -328,6 +357,128 @@ class Engine:
                 if code == 0:
                     self.rows_in_order(n, t, ti.cast(dt, self.real), ti.cast(hist, self.real))
         return 8 * done + code
+
+
+    # ------------------------------------------------------------------ CPU team
+    def fused(self) -> bool:
+        """Run whole steps per launch (:meth:`run_fused`): on one thread, or as a CPU team."""
+        return self.serial() or self.team
+
+    def run_fused(self, n, steps, dt, t0, hist_dt0, first) -> int:
+        """:meth:`run_serial` or :meth:`run_team`, as :meth:`serial` says; same arguments and result."""
+        if self.serial():
+            return self.run_serial(n, steps, dt, t0, hist_dt0, first)
+        r = self.run_team(n, steps, dt, t0, hist_dt0, first, 0)
+        if r == TEAM_FAILED:
+            raise TeamTimeout(f"a CPU team worker did not reach a barrier ({self.team_size} Taichi "
+                              "threads expected); run with Simulation(cpu_team=False)")
+        return r
+
+    @ti.kernel
+    def run_team(self, n: ti.i32, steps: ti.i32, dt: ti.f64, t0: ti.f64, hist_dt0: ti.f64,
+                 first: ti.i32, zero: ti.i32) -> ti.i32:
+        """:meth:`run_serial` on every Taichi thread: one loop iteration per worker (TEAM_STRIDE
+        apart, so each lands on its own pool thread) that stays for all the steps. Each phase
+        (integrate; the forces, colour by colour) hands out its work by atomic tickets and ends
+        in a spin barrier. Every worker reads the same combined rebuild/failure bits after the
+        integrate barrier, so all stop at the same step. ``zero`` must be 0 (a value the compiler
+        cannot see, so the spin's atomic read is not folded away). Returns as run_serial does,
+        or TEAM_FAILED if a barrier timed out."""
+        self.team_bar[None] = 0
+        self.team_ticket[0] = 0
+        self.team_ticket[1] = 0
+        self.team_fail[None] = 0
+        self.team_out[None] = 0
+        self.bad_particle[None] = n
+        for it in range(self.team_size * TEAM_STRIDE):
+            if it % TEAM_STRIDE == 0:
+                self.team_worker(it // TEAM_STRIDE, n, steps, dt, t0, hist_dt0, first, zero)
+        if self.team_fail[None] != 0:
+            self.team_out[None] = TEAM_FAILED
+        return self.team_out[None]
+
+    @ti.func
+    def team_barrier(self, w, phase, zero):
+        """All workers wait here; ends ``phase`` (returns phase + 1, or -1 if it timed out).
+        Worker 0 then clears the ticket of the phase after next (its last user finished before
+        this barrier; its next user starts after the next one)."""
+        target = self.team_size * (phase + 1)
+        ti.atomic_add(self.team_bar[None], 1)
+        spins = ti.i64(0)
+        nxt = phase + 1
+        while ti.atomic_add(self.team_bar[None], zero) < target:
+            spins += 1
+            if spins > TEAM_SPIN_LIMIT or (spins % 1024 == 0 and ti.atomic_add(self.team_fail[None], zero) != 0):
+                self.team_fail[None] = 1
+                nxt = -1
+                break
+        if nxt >= 0 and w == 0:
+            self.team_ticket[(nxt + 1) % 2] = 0
+        return nxt
+
+    @ti.func
+    def team_forces(self, w, n, t, dt, hist_dt, phase, zero):
+        """The force phases of one step on worker w: slab tickets colour by colour, or row chunks."""
+        if ti.static(self.colored):
+            for colour in ti.static(range(3)):
+                if phase >= 0:
+                    while True:
+                        q = ti.atomic_add(self.team_ticket[phase % 2], 1)
+                        if q >= ti.static(self.nl.slabs_of_colour(colour)):
+                            break
+                        s = colour + 3 * q
+                        for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
+                            self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
+                    phase = self.team_barrier(w, phase, zero)
+        else:
+            while True:
+                c = ti.atomic_add(self.team_ticket[phase % 2], 1)
+                if c * TEAM_CHUNK >= n:
+                    break
+                for i in range(c * TEAM_CHUNK, ti.min(n, (c + 1) * TEAM_CHUNK)):
+                    self.row(i, t, dt, hist_dt)
+            phase = self.team_barrier(w, phase, zero)
+        return phase
+
+    @ti.func
+    def team_worker(self, w, n, steps, dt, t0, hist_dt0, first, zero):
+        phase = 0
+        done = 0
+        code = 0
+        t = t0
+        for s in range(steps + first):
+            if code == 0 and phase >= 0:
+                hist = dt
+                if s < first:  # the forces of a step already drifted (or of the start)
+                    hist = hist_dt0
+                else:
+                    t_old = t
+                    t = t + dt
+                    c_w = 0
+                    d2_w = 0.0
+                    while True:
+                        c = ti.atomic_add(self.team_ticket[phase % 2], 1)
+                        if c * TEAM_CHUNK >= n:
+                            break
+                        for i in range(c * TEAM_CHUNK, ti.min(n, (c + 1) * TEAM_CHUNK)):
+                            ci, d2 = self.advance(i, dt, dt, t_old)
+                            c_w |= ci
+                            d2_w = ti.max(d2_w, d2)
+                    self.team_code[w] = c_w
+                    self.team_d2[w] = d2_w
+                    phase = self.team_barrier(w, phase, zero)
+                    max_d2 = 0.0
+                    for v in range(self.team_size):
+                        code |= self.team_code[v]
+                        max_d2 = ti.max(max_d2, self.team_d2[v])
+                    if max_d2 > 0.25 * self.skin * self.skin:
+                        code |= REBUILD
+                    done += 1
+                if code == 0 and phase >= 0:
+                    phase = self.team_forces(w, n, t, ti.cast(dt, self.real), ti.cast(hist, self.real),
+                                             phase, zero)
+        if w == 0:
+            self.team_out[None] = 8 * done + code
 
     # ------------------------------------------------------------------ sleeping
     @ti.func
@@ -519,8 +670,8 @@ class Engine:
     def forces(self, n: int, t: float, dt: float, hist_dt: float):
         """Evaluate forces and torques at time t (see :meth:`compute_forces`), serially where
         :meth:`serial` says so."""
-        if self.serial():
-            self.compute_forces_serial(n, t, dt, hist_dt)
+        if self.fused():
+            self.run_fused(n, 0, dt, t, hist_dt, 1)
         else:
             self.compute_forces(n, t, dt, hist_dt)
 

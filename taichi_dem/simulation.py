@@ -27,10 +27,12 @@ import taichi as ti
 
 from .contact import ContactModel
 from .domain import Box
-from .engine import LEFT_DOMAIN, MAX_FUSED, NAN, REBUILD, Engine
+from .engine import LEFT_DOMAIN, MAX_FUSED, NAN, REBUILD, Engine, TeamTimeout
 from .errors import SimulationError
 from .materials import Material, rayleigh_time
 from .neighbor import OVERFLOW
+
+TEAM = 16  # _fail code: a CPU team barrier timed out (engine.TeamTimeout)
 
 DEFAULT_DT_FRACTION = 0.15
 #: "full": gather over a full list (each pair evaluated twice, no atomics, pair forces cancel bit
@@ -90,14 +92,16 @@ class Simulation:
     half list without atomics, "auto" = colored on a CPU and full on a GPU), ``cpu_serial``
     (None: time the one-thread and the parallel path and keep the faster,
     :class:`~taichi_dem.engine.PathChooser`; True/False: fix it; both give the same bits;
-    ignored on a GPU).
+    ignored on a GPU), ``cpu_team`` (True: the parallel CPU path keeps all Taichi threads in one
+    launch for many steps, :meth:`~taichi_dem.engine.Engine.run_team`; False: one launch per
+    parallel loop; the same bits either way).
     """
 
     def __init__(self, domain: Box, model: ContactModel, gravity=(0.0, 0.0, -9.81), dt=None,
                  precision: str = "f64", capacity: int | None = None, skin: float | None = None,
                  max_neighbors: int | None = None, backup_interval: int = 2000,
                  failure_dir: str = ".", max_far_neighbors: int | None = None, sleep: "Sleep | None" = None,
-                 pair_list: str = "auto", cpu_serial: bool | None = None):
+                 pair_list: str = "auto", cpu_serial: bool | None = None, cpu_team: bool = True):
         if not isinstance(domain, Box):
             raise ValueError("Simulation: domain must be a taichi_dem.Box")
         if not isinstance(model, ContactModel):
@@ -133,6 +137,9 @@ class Simulation:
         if cpu_serial not in (None, True, False):
             raise ValueError(f"Simulation: cpu_serial must be None, True or False, got {cpu_serial!r}")
         self.cpu_serial = cpu_serial
+        if cpu_team not in (True, False):
+            raise ValueError(f"Simulation: cpu_team must be True or False, got {cpu_team!r}")
+        self.cpu_team = cpu_team
         self._capacity_user = capacity
         self.backup_interval = int(backup_interval)
         self.failure_dir = failure_dir
@@ -308,7 +315,8 @@ class Simulation:
                               self.domain, self.walls, packed, self.real, self.gravity, skin, k, cell,
                               vdw_cutoff=self.vdw_cutoff(), coulomb_cutoff=qc, max_far_neighbors=k_far,
                               sleep=self.sleep, half_list=self.pair_list_used() == "half",
-                              colored=self.pair_list_used() == "colored", cpu_serial=self.cpu_serial)
+                              colored=self.pair_list_used() == "colored", cpu_serial=self.cpu_serial,
+                              cpu_team=self.cpu_team)
         self._engine_stale = False
         self._push_state()
         if old is not None:
@@ -365,9 +373,9 @@ class Simulation:
         if not self._forces_valid:
             self._rebuild(self.step)
             self._engine.zero_forces(self.n_particles)
+            self._take_backup()  # the state to fall back on if even these forces fail
             self._engine.forces(self.n_particles, self.time, self.dt, 0.0)
             self._forces_valid = True
-            self._take_backup()
 
     def _rebuild(self, step):
         code = self._engine.rebuild(self.n_particles)
@@ -391,20 +399,20 @@ class Simulation:
         steps = int(steps)
         if steps < 0:
             raise ValueError(f"run: steps must be >= 0, got {steps}")
-        self._ensure_ready()
-        e, n = self._engine, self.n_particles
         t_wall = _time.perf_counter()
         try:
+            self._ensure_ready()
+            e, n = self._engine, self.n_particles
             s = 0
             while s < steps:
                 t0 = _time.perf_counter()
-                if self._kicked and e.serial():  # many steps per launch, on one thread
+                if self._kicked and e.fused():  # many steps per launch: one thread, or a CPU team
                     chunk = min(steps - s, MAX_FUSED, e.path.budget())
                     if self.backup_interval:
                         chunk = min(chunk, self.backup_interval - self.step % self.backup_interval)
                     if callback is not None and callback_interval:
                         chunk = min(chunk, callback_interval - s % callback_interval)
-                    r = e.run_serial(n, chunk, dt, self.time, 0.0, 0)
+                    r = e.run_fused(n, chunk, dt, self.time, 0.0, 0)
                     done, code = r >> 3, r & 7
                     for _ in range(done):
                         self.time += dt  # the same additions the kernel made
@@ -433,6 +441,8 @@ class Simulation:
                 if callback is not None and callback_interval and s % callback_interval == 0:
                     if callback(self):
                         break
+        except TeamTimeout as exc:
+            self._fail(self.step, TEAM, str(exc))
         finally:
             self.wall_time += _time.perf_counter() - t_wall
         return self
@@ -443,9 +453,13 @@ class Simulation:
         self._backup = dict(step=self.step, time=self.time, **{k: s[k] for k in (
             "position", "velocity", "angular_velocity", "radius", "material", "charge")})
 
-    def _fail(self, step, code):
+    def _fail(self, step, code, detail=""):
         e = self._engine
-        if code & OVERFLOW:
+        if code & TEAM:
+            i = -1
+            what = (f"{detail}; the particles of this chunk of steps are in an unknown state. Give "
+                    "Taichi one thread per worker (ti.init(cpu_max_num_threads=...)) or use cpu_team=False")
+        elif code & OVERFLOW:
             i = int(e.nl.overflow_particle[None])
             count = int(e.nl.overflow_count[None])
             what = (f"neighbour-list overflow: particle {i} (and {count - 1} others) has more than "

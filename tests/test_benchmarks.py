@@ -38,13 +38,16 @@ def rows(path):
 def test_throughput_tiny(out):
     results = out / "RESULTS.md"
     text = bench("throughput", "--n", 500, "--steps", 20, "--warmup", 10, "--precision", "f64",
-                 "--variants", "epsd", "--term-variants", "none", "--phase-reps", 2, "--settle-scale", 0.1,
+                 "--variants", "epsd", "--term-variants", "none,epsd+full+noteam", "--phase-reps", 2,
+                 "--settle-scale", 0.1,
                  "--peers", "--out", out, "--record", "--results", results)
     assert "expected duration" in text
     r = rows(out / "throughput.csv")
     ours = [x for x in r if x["code"] == "taichi_dem"]
-    assert {x["variant"] for x in ours} == {"epsd", "none"}
+    assert {x["variant"] for x in ours} == {"epsd", "none", "epsd+full+noteam"}
     assert all(x["status"] == "ok" for x in ours), [x["status"] for x in ours]
+    used = {x["variant"]: x["pair_list"] for x in ours}  # each variant's terms reach the Simulation
+    assert used == {"epsd": "colored", "none": "colored", "epsd+full+noteam": "full"}, used
     for x in ours:
         assert float(x["particle_steps_per_s"]) > 0 and float(x["bytes_per_particle"]) > 100
         assert float(x["t_forces_us"]) > 0 and 0.0 <= float(x["phi_after"]) < 0.75

@@ -1,5 +1,6 @@
 """Engine invariants: conservation, neighbour search, determinism, input validation, failures."""
 import math
+import os
 
 import numpy as np
 import pytest
@@ -262,9 +263,9 @@ def test_serial_fused_steps_equal_the_parallel_kernels_bit_for_bit(table1, pair_
         pytest.skip("one Taichi thread: every run is serial")
     powder, steel = table1
 
-    def run(cpu_serial, probe=None):
+    def run(cpu_serial, probe=None, team=True):
         s = dense_cloud(powder, steel, "f64", seed=5)
-        s.pair_list, s.cpu_serial = pair_list, cpu_serial
+        s.pair_list, s.cpu_serial, s.cpu_team = pair_list, cpu_serial, team
         s.run(steps=1)
         if probe:  # a small scene always runs serially: make it time both paths, in short windows
             s._engine.path.fixed = None
@@ -272,15 +273,17 @@ def test_serial_fused_steps_equal_the_parallel_kernels_bit_for_bit(table1, pair_
         s.run(steps=399)
         return s
 
-    a, b, c = run(False), run(True), run(None, probe=(7, 23))
+    a, b, c, d = run(False), run(True), run(None, probe=(7, 23)), run(False, team=False)
     assert not a._engine.serial() and b._engine.serial()
+    assert a._engine.team and not d._engine.team  # a: the CPU team; d: one launch per parallel loop
     assert c._engine.path.cost[True] is not None and c._engine.path.cost[False] is not None
     assert a.n_rebuilds == b.n_rebuilds and a.n_rebuilds > 1
     assert a.step == b.step == c.step and a.time == b.time == c.time
-    sa, sb, sc = a.state(), b.state(), c.state()
+    sa, sb, sc, sd = a.state(), b.state(), c.state(), d.state()
     for k in ("position", "velocity", "angular_velocity", "force", "torque"):
         np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
         np.testing.assert_array_equal(sa[k], sc[k], err_msg=k)
+        np.testing.assert_array_equal(sa[k], sd[k], err_msg=k)
 
 
 @pytest.mark.parametrize("src,dst", [("full", "colored"), ("colored", "full")])
@@ -323,6 +326,27 @@ def test_auto_pair_list_is_the_coloured_half_list_on_a_cpu(table1):
     with pytest.raises(ValueError, match="pair_list"):
         td.Simulation(domain=td.Box(lo=(0, 0, 0), hi=(1, 1, 1)), model=model_for(powder, steel),
                       pair_list="fastest")
+
+
+def test_team_barrier_timeout_stops_the_run_with_the_last_good_state(table1, tmp_path, monkeypatch):
+    """A team of more workers than Taichi has threads can never meet at its first barrier: the
+    spin gives up, and the run stops with a SimulationError that says what to change and
+    leaves the last good state on disk (instead of hanging)."""
+    import taichi as ti
+    from taichi_dem import engine
+
+    threads = ti.lang.impl.current_cfg().cpu_max_num_threads
+    if threads == 1:
+        pytest.skip("one Taichi thread: no CPU team")
+    powder, steel = table1
+    monkeypatch.setattr(engine, "team_threads", lambda: threads + 1)
+    monkeypatch.setattr(engine, "TEAM_SPIN_LIMIT", 200_000)
+    sim = dense_cloud(powder, steel, "f64", seed=7)
+    sim.cpu_serial, sim.backup_interval, sim.failure_dir = False, 10, str(tmp_path)
+    with pytest.raises(td.SimulationError, match="cpu_team=False") as err:
+        sim.run(steps=50)
+    assert err.value.dump is not None and os.path.exists(err.value.dump)
+    assert np.load(err.value.dump)["position"].shape == (400, 3)
 
 
 def test_path_chooser_keeps_the_faster_path_and_ignores_compile_time():

@@ -11,13 +11,13 @@ from helpers import model_for, settle_overlap
 R = 25e-6
 
 
-def resting_pair_sim(powder, steel, sleep, pair_list="full"):
+def resting_pair_sim(powder, steel, sleep, pair_list="full", **kw):
     model = model_for(powder, steel)
     m = powder.density * 4 / 3 * math.pi * R**3
     e_star, _ = effective_moduli(powder, steel)
     z0 = R - settle_overlap(e_star, R, m)
     sim = td.Simulation(domain=td.Box(lo=(-6 * R, -6 * R, 0), hi=(60 * R, 6 * R, 40 * R)), model=model,
-                        backup_interval=0, sleep=sleep, pair_list=pair_list)
+                        backup_interval=0, sleep=sleep, pair_list=pair_list, **kw)
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
     sim.add_particles(position=[[0, 0, z0]], radius=R, material=powder)
     return sim
@@ -40,12 +40,14 @@ def test_resting_sphere_sleeps_and_is_woken_by_an_impact(table1):
     assert abs(sim.state()["position"][0, 2] - z_sleep) > 1e-10  # integrated again after the impact
 
 
-@pytest.mark.parametrize("pair_list", ["full", "half", "colored"])
-def test_sleeper_is_woken_by_an_arriving_neighbour(table1, pair_list):
+@pytest.mark.parametrize("pair_list,cpu_serial", [("full", None), ("half", None), ("colored", None),
+                                                  ("full", False), ("colored", False)])
+def test_sleeper_is_woken_by_an_arriving_neighbour(table1, pair_list, cpu_serial):
     """No engine rebuild in between: only the moving partner can wake the sleeper. In the half
-    lists the pair (0, 1) lives in the sleeper's row (index 0), so that row must wake it."""
+    lists the pair (0, 1) lives in the sleeper's row (index 0), so that row must wake it.
+    cpu_serial=False: the parallel path (the CPU team where Taichi has several threads)."""
     powder, steel = table1
-    sim = resting_pair_sim(powder, steel, Sleep(speed=1e-4, steps=500), pair_list)
+    sim = resting_pair_sim(powder, steel, Sleep(speed=1e-4, steps=500), pair_list, cpu_serial=cpu_serial)
     z0 = sim.state()["position"][0, 2]
     v_drop = 0.05
     gap = v_drop * 2500 * sim.dt  # arrives after ~2500 steps, long after sphere 0 fell asleep
