@@ -188,13 +188,15 @@ class ContactModel:
         return any(p["hamaker"] > 0 for p in self._pairs.values())
 
     def pair_table(self) -> dict[str, np.ndarray]:
-        """(M, M) arrays over registered materials; missing pairs have ``defined`` = 0."""
+        """(M, M) arrays over registered materials; missing pairs have ``defined`` = 0. ``kt_kn`` =
+        S_t / S_n = 4 G*/E* and ``ct_cn`` = its square root (tangential over normal damping)."""
         m = len(self.materials)
-        keys = ("defined", "e_star", "g_star", "damp", "mu", "mu_r", "hamaker", "restitution")
+        keys = ("defined", "e_star", "g_star", "kt_kn", "ct_cn", "damp", "mu", "mu_r", "hamaker", "restitution")
         t = {k: np.zeros((m, m)) for k in keys}
         for (i, j), p in self._pairs.items():
             e_star, g_star = effective_moduli(self.materials[i], self.materials[j])
-            vals = dict(defined=1.0, e_star=e_star, g_star=g_star,
+            kt_kn = 4.0 * g_star / e_star  # S_t / S_n = 8 G* / (2 E*)
+            vals = dict(defined=1.0, e_star=e_star, g_star=g_star, kt_kn=kt_kn, ct_cn=float(np.sqrt(kt_kn)),
                         damp=damping_factor(p["restitution"], self.damping),
                         mu=p["friction"], mu_r=p["rolling_friction"], hamaker=p["hamaker"],
                         restitution=p["restitution"])

@@ -51,6 +51,7 @@ from .walls import wall_geometry
 REBUILD, NAN, LEFT_DOMAIN = 1, 2, 4
 SPREAD = 1024  # loop iterations per slab in the coloured force loop (see compute_forces)
 SERIAL_BELOW = 2048  # fewer particles (capacity): always one thread on a CPU (see PathChooser)
+ROLL_INERTIA = 1.4  # (I + m r²) / (m r²) of a solid sphere (I = 2/5 m r²): rolling about the contact
 MAX_FUSED = 1000  # most steps per run_serial/run_team launch (keeps Ctrl-C and progress responsive)
 TEAM_STRIDE = 1024  # loop iterations between two team workers (Taichi's CPU blocks are <= 1024)
 TEAM_CHUNK = 256  # particles per work ticket in the team's integrate and gather phases
@@ -204,7 +205,7 @@ class Engine:
             self.mr_w = vec(real, (cap, nw))
         # -- parameters: material-pair table, walls
         m = max(n_materials, 1)
-        self.pair = {k: ti.field(real, (m, m)) for k in ("e_star", "g_star", "damp", "mu", "mu_r",
+        self.pair = {k: ti.field(real, (m, m)) for k in ("e_star", "kt_kn", "ct_cn", "damp", "mu", "mu_r",
                                                           "hamaker")}
         for k, fld in self.pair.items():
             fld.from_numpy(np.asarray(pair_table[k], dtype=np.float32 if real == ti.f32 else np.float64))
@@ -584,15 +585,15 @@ class Engine:
         """Compose the slots for one contact. Returns (force on i, n × F_t, rolling torque on i, xi, mr);
         the torque on i is arm_i (n × F_t) + M_r, on the partner r_j (n × F_t) - M_r."""
         vn = vc.dot(n)
-        f_n, f_el = normal_force(self.pair["e_star"][mi, mj], r_eff, m_eff,
-                                 self.pair["damp"][mi, mj], delta, vn_pred, self.clamp)
+        f_n, f_el, s_n, c_n = normal_force(self.pair["e_star"][mi, mj], r_eff, m_eff,
+                                           self.pair["damp"][mi, mj], delta, vn_pred, self.clamp)
         force = -f_n * n
         tt = ti.Vector.zero(self.real, 3)
         m_roll = ti.Vector.zero(self.real, 3)
         if ti.static(self.use_tangential):
             vt = vc - vn * n
-            f_t, xi = mindlin_tangential(xi, n, vt, hist_dt, self.pair["g_star"][mi, mj], r_eff, m_eff,
-                                         self.pair["damp"][mi, mj], delta, self.pair["mu"][mi, mj],
+            f_t, xi = mindlin_tangential(xi, n, vt, hist_dt, s_n * self.pair["kt_kn"][mi, mj],
+                                         c_n * self.pair["ct_cn"][mi, mj], self.pair["mu"][mi, mj],
                                          f_el + f_coh)
             force += f_t
             tt = n.cross(f_t)
@@ -600,7 +601,6 @@ class Engine:
             m_roll = constant_torque(rolling_part(w_rel, n), self.pair["mu_r"][mi, mj], f_n,
                                       r_eff, inv_i_sum, dt)
         elif ti.static(self.rolling == EPSD):
-            s_n = 2.0 * self.pair["e_star"][mi, mj] * ti.sqrt(r_eff * delta)  # eq. 10
             m_r, mr = epsd_torque(mr, n, rolling_part(w_rel, n), hist_dt, self.pair["mu_r"][mi, mj],
                                   f_n, r_eff, s_n, inertia_r, self.eta_r)
             m_roll = m_r
@@ -712,7 +712,7 @@ class Engine:
         zero3 = ti.Vector.zero(self.real, 3)
         roll_i = ti.cast(0.0, self.real)
         if ti.static(self.rolling == EPSD):
-            roll_i = 1.0 / inv_ii + m_i * ri * ri  # rolling inertia about the contact point
+            roll_i = ROLL_INERTIA * m_i * ri * ri  # rolling inertia about the contact point
         i_asleep = False
         if ti.static(self.sleep and self.half):
             i_asleep = self.asleep[i] == 1
@@ -759,7 +759,7 @@ class Engine:
                 inertia_r = ti.cast(0.0, self.real)
                 if ti.static(self.rolling == EPSD):
                     mr = self.mr[i, k]
-                    roll_j = 1.0 / inv_ij + m_j * rj * rj
+                    roll_j = ROLL_INERTIA * m_j * rj * rj
                     inertia_r = roll_i * roll_j / (roll_i + roll_j)
                 fc, tt, m_roll, h, mr = self.contact(mi, self.mat[j], nrm, rs - dist, vc,
                                              (vpi - self.vp[j]).dot(nrm), wi - self.w[j],
@@ -806,7 +806,7 @@ class Engine:
                     inertia_r = ti.cast(0.0, self.real)
                     if ti.static(self.rolling == EPSD):
                         mr = self.mr_w[i, w]
-                        inertia_r = 1.0 / inv_ii + m_i * ri * ri
+                        inertia_r = roll_i
                     fc, tt, m_roll, hist, mr = self.contact(mi, self.w_mat[w], nrm, delta, vc,
                                                     (vpi - ti.cast(vs, self.real)).dot(nrm),
                                                     wi - ti.cast(ws, self.real), ri, m_i, ri, inv_ii,

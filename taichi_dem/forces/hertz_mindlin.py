@@ -10,68 +10,49 @@ Hertz force (eq. 4, damping excluded, so the limit does not spike at impact) and
 magnitude of the cohesive (van der Waals) force pressing the surfaces together (0 without
 cohesion). When the cap is reached the stored displacement is rescaled so that spring plus
 damping equal the capped force (history rescaling, as in LAMMPS granular/mindlin).
+
+Tangential stiffness and damping come from the normal ones: S_t / S_n = 4 G* / E* and the
+damping coefficients scale with sqrt(S m*), so c_t / c_n = sqrt(4 G* / E*); both ratios are
+per-pair constants (``kt_kn``, ``ct_cn`` in :meth:`ContactModel.pair_table`), which saves a
+square root per contact.
 """
 import taichi as ti
 
 
 @ti.func
-def hertz_force(e_star, r_eff, delta):
-    """Elastic normal force magnitude, eq. 4: 4/3 E* sqrt(R*) δ^(3/2)."""
-    return 4.0 / 3.0 * e_star * ti.sqrt(r_eff * delta) * delta
-
-
-@ti.func
-def hertz_stiffness(e_star, r_eff, delta):
-    """Normal contact stiffness, eq. 10: S_n = 2 E* sqrt(R* δ)."""
-    return 2.0 * e_star * ti.sqrt(r_eff * delta)
-
-
-@ti.func
-def mindlin_stiffness(g_star, r_eff, delta):
-    """Tangential contact stiffness: S_t = 8 G* sqrt(R* δ)."""
-    return 8.0 * g_star * ti.sqrt(r_eff * delta)
-
-
-@ti.func
-def damping_force(damp, stiffness, m_eff, v):
-    """Damping opposing the relative velocity ``v`` (scalar or vector), eq. 5:
-    -2 sqrt(5/6) β sqrt(S m*) v, with ``damp`` = -2 sqrt(5/6) β."""
-    return -damp * ti.sqrt(stiffness * m_eff) * v
-
-
-@ti.func
 def normal_force(e_star, r_eff, m_eff, damp, delta, vn, clamp: ti.template()):
-    """Total normal force magnitude (repulsive > 0), eq. 3-5, and the elastic part.
-
-    ``vn`` > 0 when closing, so damping adds to the repulsion while loading."""
-    f_el = hertz_force(e_star, r_eff, delta)
-    f_n = f_el - damping_force(damp, hertz_stiffness(e_star, r_eff, delta), m_eff, vn)
+    """Total normal force magnitude (repulsive > 0), eq. 3-5, and its parts. ``vn`` > 0 when
+    closing, so damping adds to the repulsion while loading. Returns (F_n, F_n,el, S_n, c_n),
+    with c_n = -2 sqrt(5/6) β sqrt(S_n m*) the damping coefficient (N s/m)."""
+    root = ti.sqrt(r_eff * delta)
+    f_el = 4.0 / 3.0 * e_star * root * delta  # eq. 4
+    s_n = 2.0 * e_star * root  # eq. 10
+    c_n = damp * ti.sqrt(s_n * m_eff)  # eq. 5
+    f_n = f_el + c_n * vn
     if ti.static(clamp):
         f_n = ti.max(f_n, 0.0)  # no tensile contact force from damping
-    return f_n, f_el
+    return f_n, f_el, s_n, c_n
 
 
 @ti.func
 def project_history(h, n):
-    """Rotate a stored tangential vector into the plane normal to ``n``, keeping its length
-    (one sqrt: the length ratio is taken from squared norms)."""
-    h_old2 = h.norm_sqr()
-    h_t = h - h.dot(n) * n
-    h_new2 = h_t.norm_sqr()
-    if h_new2 > 0.0:
-        h_t *= ti.sqrt(h_old2 / h_new2)
-    return h_t
+    """Rotate a stored tangential vector into the plane normal to ``n`` by projection (as
+    LAMMPS's gran/hooke/history does). The length lost is at most 1 - cos θ ≈ θ²/2 per step for
+    a rotation θ of n: rolling at 0.1 m/s with the spreading case's dt (5e-8 s, r = 25 µm)
+    θ = 2e-4, a loss of 2e-8 per step, 1e-4 of the spring over a whole radian of rolling (a
+    slide rescales it anyway). Restoring the length cost a division and a square root per
+    contact and history: 14 % of the settled bed's step."""
+    return h - h.dot(n) * n
 
 
 @ti.func
-def mindlin_tangential(xi, n, vt, dt, g_star, r_eff, m_eff, damp, delta, mu, f_limit):
-    """Mindlin spring with history and Coulomb cap.
-
+def mindlin_tangential(xi, n, vt, dt, s_t, c_t, mu, f_limit):
+    """Mindlin spring with history and Coulomb cap. ``s_t`` = 8 G* sqrt(R* δ) (N/m) and ``c_t``
+    the tangential damping coefficient (N s/m), from :func:`normal_force`'s S_n and c_n.
     ``xi``: stored tangential displacement (m); ``vt``: tangential slip velocity of i
     relative to j at the contact point. Returns (force on i, updated xi)."""
-    s_t = mindlin_stiffness(g_star, r_eff, delta)
     xi = project_history(xi, n) + vt * dt
-    f_damp = damping_force(damp, s_t, m_eff, vt)
+    f_damp = -c_t * vt
     f_t = -s_t * xi + f_damp
     cap = mu * f_limit
     f_mag2 = f_t.norm_sqr()
