@@ -32,8 +32,8 @@ Pair lists (``Simulation(pair_list=...)``):
 CPU paths: a parallel loop costs ~0.1 ms to start (the thread pool's workers are woken), and a
 step has four of them (integrate, three colours). So on a CPU the parallel path is a *team*
 (:meth:`Engine.run_team`): one launch runs up to MAX_FUSED whole steps on all Taichi threads,
-which stay in the kernel and meet at spin barriers between the phases (~1 µs each) and share
-each phase's work through atomic tickets. A small scene runs the same steps on one thread
+which stay in the kernel and meet at spin barriers between the phases (~1 µs each); each
+worker keeps the same particles in every phase and step, so their data stay in its cache. A small scene runs the same steps on one thread
 (:meth:`Engine.run_serial`); :class:`PathChooser` times the two and keeps the faster. All paths
 give the same bits.
 """
@@ -54,7 +54,6 @@ SERIAL_BELOW = 2048  # fewer particles (capacity): always one thread on a CPU (s
 ROLL_INERTIA = 1.4  # (I + m r²) / (m r²) of a solid sphere (I = 2/5 m r²): rolling about the contact
 MAX_FUSED = 1000  # most steps per run_serial/run_team launch (keeps Ctrl-C and progress responsive)
 TEAM_STRIDE = 1024  # loop iterations between two team workers (Taichi's CPU blocks are <= 1024)
-TEAM_CHUNK = 256  # particles per work ticket in the team's integrate and gather phases
 TEAM_SPIN_LIMIT = 2_000_000_000  # spins (~10 s) before a team barrier gives up (TEAM_FAILED)
 TEAM_FAILED = -1  # run_team's result when a barrier timed out
 
@@ -229,7 +228,6 @@ class Engine:
         self.team = bool(cpu_team) and self.team_size >= 2
         if self.team:
             self.team_bar = ti.field(ti.i32, shape=())      # barrier arrivals (monotonic per launch)
-            self.team_ticket = ti.field(ti.i32, shape=2)    # work tickets, one per phase parity
             self.team_code = ti.field(ti.i32, shape=self.team_size)
             self.team_d2 = ti.field(ti.f64, shape=self.team_size)
             self.team_fail = ti.field(ti.i32, shape=())
@@ -379,15 +377,14 @@ class Engine:
     def run_team(self, n: ti.i32, steps: ti.i32, dt: ti.f64, t0: ti.f64, hist_dt0: ti.f64,
                  first: ti.i32, zero: ti.i32) -> ti.i32:
         """:meth:`run_serial` on every Taichi thread: one loop iteration per worker (TEAM_STRIDE
-        apart, so each lands on its own pool thread) that stays for all the steps. Each phase
-        (integrate; the forces, colour by colour) hands out its work by atomic tickets and ends
-        in a spin barrier. Every worker reads the same combined rebuild/failure bits after the
-        integrate barrier, so all stop at the same step. ``zero`` must be 0 (a value the compiler
-        cannot see, so the spin's atomic read is not folded away). Returns as run_serial does,
-        or TEAM_FAILED if a barrier timed out."""
+        apart, so each lands on its own pool thread) that stays for all the steps. Each worker
+        owns the same particles in every phase and step (a run of slabs with the coloured list,
+        a range of rows otherwise), so their data stay in its core's cache; each phase
+        (integrate; the forces, colour by colour) ends in a spin barrier. Every worker reads the
+        same combined rebuild/failure bits after the integrate barrier, so all stop at the same
+        step. ``zero`` must be 0 (a value the compiler cannot see, so the spin's atomic read is
+        not folded away). Returns as run_serial does, or TEAM_FAILED if a barrier timed out."""
         self.team_bar[None] = 0
-        self.team_ticket[0] = 0
-        self.team_ticket[1] = 0
         self.team_fail[None] = 0
         self.team_out[None] = 0
         self.bad_particle[None] = n
@@ -399,10 +396,8 @@ class Engine:
         return self.team_out[None]
 
     @ti.func
-    def team_barrier(self, w, phase, zero):
-        """All workers wait here; ends ``phase`` (returns phase + 1, or -1 if it timed out).
-        Worker 0 then clears the ticket of the phase after next (its last user finished before
-        this barrier; its next user starts after the next one)."""
+    def team_barrier(self, phase, zero):
+        """All workers wait here; ends ``phase`` (returns phase + 1, or -1 if it timed out)."""
         target = self.team_size * (phase + 1)
         ti.atomic_add(self.team_bar[None], 1)
         spins = ti.i64(0)
@@ -413,32 +408,43 @@ class Engine:
                 self.team_fail[None] = 1
                 nxt = -1
                 break
-        if nxt >= 0 and w == 0:
-            self.team_ticket[(nxt + 1) % 2] = 0
         return nxt
 
     @ti.func
-    def team_forces(self, w, n, t, dt, hist_dt, phase, zero):
-        """The force phases of one step on worker w: slab tickets colour by colour, or row chunks."""
+    def team_share(self, w, n):
+        """Worker w's share: slabs [lo, hi) of the coloured list, cut where the particle count
+        reaches w n / W (positions at the last build); rows [lo, hi) otherwise."""
+        lo = w * n // self.team_size
+        hi = (w + 1) * n // self.team_size
+        if ti.static(self.colored):
+            s_lo = self.nl.n_slabs
+            s_hi = self.nl.n_slabs
+            for s in range(self.nl.n_slabs):
+                if self.nl.slab_start[s] >= lo and s_lo == self.nl.n_slabs:
+                    s_lo = s
+                if self.nl.slab_start[s] >= hi and s_hi == self.nl.n_slabs:
+                    s_hi = s
+            if w == self.team_size - 1:
+                s_hi = self.nl.n_slabs
+            lo, hi = s_lo, s_hi
+        return lo, hi
+
+    @ti.func
+    def team_forces(self, w, lo, hi, n, t, dt, hist_dt, phase, zero):
+        """The force phases of one step on worker w: its slabs colour by colour, or its rows."""
         if ti.static(self.colored):
             for colour in ti.static(range(3)):
                 if phase >= 0:
-                    while True:
-                        q = ti.atomic_add(self.team_ticket[phase % 2], 1)
-                        if q >= ti.static(self.nl.slabs_of_colour(colour)):
-                            break
-                        s = colour + 3 * q
+                    s = lo + (colour - lo % 3 + 3) % 3  # its first slab of this colour
+                    while s < hi:
                         for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
                             self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
-                    phase = self.team_barrier(w, phase, zero)
+                        s += 3
+                    phase = self.team_barrier(phase, zero)
         else:
-            while True:
-                c = ti.atomic_add(self.team_ticket[phase % 2], 1)
-                if c * TEAM_CHUNK >= n:
-                    break
-                for i in range(c * TEAM_CHUNK, ti.min(n, (c + 1) * TEAM_CHUNK)):
-                    self.row(i, t, dt, hist_dt)
-            phase = self.team_barrier(w, phase, zero)
+            for i in range(lo, hi):
+                self.row(i, t, dt, hist_dt)
+            phase = self.team_barrier(phase, zero)
         return phase
 
     @ti.func
@@ -447,6 +453,10 @@ class Engine:
         done = 0
         code = 0
         t = t0
+        lo, hi = self.team_share(w, n)
+        p_lo, p_hi = lo, hi  # the particles it integrates: those of its slabs, or its rows
+        if ti.static(self.colored):
+            p_lo, p_hi = self.nl.slab_start[lo], self.nl.slab_start[hi]
         for s in range(steps + first):
             if code == 0 and phase >= 0:
                 hist = dt
@@ -457,17 +467,16 @@ class Engine:
                     t = t + dt
                     c_w = 0
                     d2_w = 0.0
-                    while True:
-                        c = ti.atomic_add(self.team_ticket[phase % 2], 1)
-                        if c * TEAM_CHUNK >= n:
-                            break
-                        for i in range(c * TEAM_CHUNK, ti.min(n, (c + 1) * TEAM_CHUNK)):
-                            ci, d2 = self.advance(i, dt, dt, t_old)
-                            c_w |= ci
-                            d2_w = ti.max(d2_w, d2)
+                    for p in range(p_lo, p_hi):
+                        i = p
+                        if ti.static(self.colored):
+                            i = self.nl.slab_ids[p]
+                        ci, d2 = self.advance(i, dt, dt, t_old)
+                        c_w |= ci
+                        d2_w = ti.max(d2_w, d2)
                     self.team_code[w] = c_w
                     self.team_d2[w] = d2_w
-                    phase = self.team_barrier(w, phase, zero)
+                    phase = self.team_barrier(phase, zero)
                     max_d2 = 0.0
                     for v in range(self.team_size):
                         code |= self.team_code[v]
@@ -476,7 +485,7 @@ class Engine:
                         code |= REBUILD
                     done += 1
                 if code == 0 and phase >= 0:
-                    phase = self.team_forces(w, n, t, ti.cast(dt, self.real), ti.cast(hist, self.real),
+                    phase = self.team_forces(w, lo, hi, n, t, ti.cast(dt, self.real), ti.cast(hist, self.real),
                                              phase, zero)
         if w == 0:
             self.team_out[None] = 8 * done + code
