@@ -36,6 +36,13 @@ which stay in the kernel and meet at spin barriers between the phases (~1 µs ea
 worker keeps the same particles in every phase and step, so their data stay in its cache. A small scene runs the same steps on one thread
 (:meth:`Engine.run_serial`); :class:`PathChooser` times the two and keeps the faster. All paths
 give the same bits.
+
+Memory order: at every list build the slots are renumbered in cell order (the coloured list:
+slab by slab), so that the rows walked one after another and a particle's partners lie close in
+memory (:meth:`Engine.reorder`; ``order[slot]`` is the Simulation's index, which is what every
+host-side array uses). On the settled 10k bed this made a step 14 % (one thread) and 10 % (two)
+faster. In the half lists a pair stays in the row it was in, so its owner may be the higher
+slot; :meth:`Engine.remap_history` looks in both rows.
 """
 
 import numpy as np
@@ -134,13 +141,14 @@ class Engine:
     def __init__(self, capacity, n_materials, pair_table, model, domain, walls, wall_packed,
                  real, gravity, skin, max_neighbors, cell_size, vdw_cutoff=0.0, coulomb_cutoff=0.0,
                  max_far_neighbors=0, sleep=None, half_list=False, colored=False, cpu_serial=None,
-                 cpu_team=True):
+                 cpu_team=True, reorder=True):
         """``vdw_cutoff`` > 0 compiles the van der Waals term in, ``coulomb_cutoff`` > 0 the charges
         (and the image charges on conducting walls); 0 leaves them out of the kernels.
         ``sleep``: None, or a :class:`~taichi_dem.simulation.Sleep` (compiled in only then).
         ``cpu_serial``: True/False fixes the CPU path, None lets :class:`PathChooser` time both.
         ``cpu_team``: on a CPU with several Taichi threads, run the parallel path as a team
-        (:meth:`run_team`); False: one launch per loop, as on a GPU."""
+        (:meth:`run_team`); False: one launch per loop, as on a GPU. ``reorder``: renumber the
+        slots in cell order at every list build (:meth:`reorder`; not with charges)."""
         self.capacity = int(capacity)
         self.real = real
         self.model = model
@@ -217,6 +225,21 @@ class Engine:
         for k, (wall, pk) in enumerate(zip(walls, wall_packed)):
             self.set_wall(k, pk, model.material_id(wall.material))
         self.bad_particle = ti.field(ti.i32, shape=())
+        # -- memory order: slot -> Simulation index, and the scratch fields of a renumbering
+        self.reorder_on = bool(reorder) and not self.coulomb
+        self.order = ti.field(ti.i32, cap)
+        if self.reorder_on:
+            self.perm = ti.field(ti.i32, cap)
+            self.inv = ti.field(ti.i32, cap)
+            self.tmp_v = vec(ti.f64, cap)
+            self.tmp_r = ti.field(ti.f64, cap)
+            self.tmp_i = ti.field(ti.i32, cap)
+            self.xi_w_tmp = vec(real, (cap, nw))
+            if self.rolling == EPSD:
+                self.mr_w_tmp = vec(real, (cap, nw))
+            self._vec_state = [self.x, self.x_ref, self.v, self.vp, self.w, self.f, self.t]
+            self._real_state = [self.radius, self.mass, self.inv_inertia]
+            self._int_state = [self.mat, self.order] + ([self.asleep, self.calm] if self.sleep else [])
         cfg = ti.lang.impl.current_cfg()
         on_cpu = cfg.arch in (ti.x64, ti.arm64)
         if not on_cpu:
@@ -553,6 +576,9 @@ class Engine:
         if code == 0:
             self.remap_history(n)
             self.sort_slabs(n)
+            if self.reorder_on:
+                self.reorder(n)
+                self.sort_slabs(n)  # slots now run slab by slab
         return code
 
     def sort_slabs(self, n: int):
@@ -562,7 +588,10 @@ class Engine:
 
     @ti.kernel
     def remap_history(self, n: ti.i32):
-        """Carry each pair's history from the old list row to the new one; new pairs start at 0."""
+        """Carry each pair's history from the old list row to the new one; new pairs start at 0.
+        In the half lists a pair may have changed rows (after :meth:`reorder` its owner can
+        be the higher slot): then it is found in the partner's old row, seen from the partner
+        (history negated). Two loops: the first only reads the old rows."""
         for i in range(n):
             old = self.nl.count[i]
             new = self.nl.count_new[i]
@@ -570,15 +599,27 @@ class Engine:
                 j = self.nl.nb_new[i, k]
                 h = ti.Vector.zero(self.real, 3)
                 hm = ti.Vector.zero(self.real, 3)
+                found = False
                 for q in range(old):
                     if self.nl.nb[i, q] == j:
                         h = self.xi[i, q]
                         if ti.static(self.rolling == EPSD):
                             hm = self.mr[i, q]
+                        found = True
                         break
+                if ti.static(self.half):
+                    if not found:
+                        for q in range(self.nl.count[j]):
+                            if self.nl.nb[j, q] == i:
+                                h = -self.xi[j, q]
+                                if ti.static(self.rolling == EPSD):
+                                    hm = -self.mr[j, q]
+                                break
                 self.xi_tmp[i, k] = h
                 if ti.static(self.rolling == EPSD):
                     self.mr_tmp[i, k] = hm
+        for i in range(n):
+            new = self.nl.count_new[i]
             for k in range(new):
                 self.nl.nb[i, k] = self.nl.nb_new[i, k]
                 self.xi[i, k] = self.xi_tmp[i, k]
@@ -586,6 +627,76 @@ class Engine:
                     self.mr[i, k] = self.mr_tmp[i, k]
             self.nl.count[i] = new
             self.x_ref[i] = self.x[i]
+
+    # ------------------------------------------------------------------ memory order
+    def reorder(self, n: int):
+        """Renumber the device slots in cell order (the coloured list: slab by slab, cell order
+        inside a slab), so that a particle's partners and the rows walked one after another lie
+        close in memory. Call after a list build and :meth:`remap_history`. ``order`` keeps the
+        Simulation's index of each slot. Off with charges (their far list is not carried)."""
+        if not self.reorder_on:
+            return
+        if self.colored:
+            self.nl.slab_major(n, self.perm)
+        else:
+            self.nl.cell_major(n, self.perm)
+        self.apply_perm(n)
+
+    @ti.kernel
+    def apply_perm(self, n: ti.i32):
+        """Slot p takes the particle of slot perm[p]: every per-particle field, the list rows
+        (partner slots renumbered) and their history."""
+        for p in range(n):
+            self.inv[self.perm[p]] = p
+        for fld in ti.static(self._vec_state):
+            for p in range(n):
+                self.tmp_v[p] = ti.cast(fld[self.perm[p]], ti.f64)
+            for p in range(n):
+                fld[p] = ti.cast(self.tmp_v[p], fld.dtype)
+        for fld in ti.static(self._real_state):
+            for p in range(n):
+                self.tmp_r[p] = ti.cast(fld[self.perm[p]], ti.f64)
+            for p in range(n):
+                fld[p] = ti.cast(self.tmp_r[p], fld.dtype)
+        for fld in ti.static(self._int_state):
+            for p in range(n):
+                self.tmp_i[p] = fld[self.perm[p]]
+            for p in range(n):
+                fld[p] = self.tmp_i[p]
+        for p in range(n):
+            q = self.perm[p]
+            c = self.nl.count[q]
+            self.nl.count_new[p] = c
+            for k in range(c):
+                self.nl.nb_new[p, k] = self.inv[self.nl.nb[q, k]]
+                self.xi_tmp[p, k] = self.xi[q, k]
+                if ti.static(self.rolling == EPSD):
+                    self.mr_tmp[p, k] = self.mr[q, k]
+            for w in ti.static(range(max(self.n_walls, 1))):
+                self.xi_w_tmp[p, w] = self.xi_w[q, w]
+                if ti.static(self.rolling == EPSD):
+                    self.mr_w_tmp[p, w] = self.mr_w[q, w]
+        for p in range(n):
+            c = self.nl.count_new[p]
+            self.nl.count[p] = c
+            for k in range(c):
+                self.nl.nb[p, k] = self.nl.nb_new[p, k]
+                self.xi[p, k] = self.xi_tmp[p, k]
+                if ti.static(self.rolling == EPSD):
+                    self.mr[p, k] = self.mr_tmp[p, k]
+            for w in ti.static(range(max(self.n_walls, 1))):
+                self.xi_w[p, w] = self.xi_w_tmp[p, w]
+                if ti.static(self.rolling == EPSD):
+                    self.mr_w[p, w] = self.mr_w_tmp[p, w]
+
+    def set_order(self, n: int, order):
+        """Put the particles, pushed in the Simulation's order, into the slots ``order`` names
+        (order[p] = the particle for slot p), as a checkpoint recorded them."""
+        perm = np.zeros(self.capacity, dtype=np.int32)
+        perm[:n] = order
+        self.perm.from_numpy(perm)
+        self.apply_perm(n)
+        self.sort_slabs(n)
 
     # ------------------------------------------------------------------ forces
     @ti.func

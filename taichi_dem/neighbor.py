@@ -104,6 +104,25 @@ class NeighborList:
             self.slab_ids[self.slab_start[s] + self.slab_fill[s]] = i
             self.slab_fill[s] += 1
 
+    @ti.kernel
+    def cell_major(self, n: ti.i32, perm: ti.template()):
+        """perm[p] = the particle at place p in cell order (the last build's counting sort)."""
+        for q in range(n):
+            perm[q] = self.sorted_ids[q]
+
+    @ti.kernel
+    def slab_major(self, n: ti.i32, perm: ti.template()):
+        """perm[p] = the particle at place p when slab by slab and, inside a slab, in cell order
+        (a stable counting sort of the last build's cell order by :meth:`sort_slabs`'s slabs)."""
+        for s in range(self.n_slabs):
+            self.slab_fill[s] = 0
+        ti.loop_config(serialize=True)
+        for q in range(n):
+            i = self.sorted_ids[q]
+            s = self.slab_of[i]
+            perm[self.slab_start[s] + self.slab_fill[s]] = i
+            self.slab_fill[s] += 1
+
     def bytes_per_particle(self) -> float:
         return (4 * (2 + 2 * self.K + 2)) + 8.0 * self.n_cells / max(self.capacity, 1)
 

@@ -94,14 +94,17 @@ class Simulation:
     :class:`~taichi_dem.engine.PathChooser`; True/False: fix it; both give the same bits;
     ignored on a GPU), ``cpu_team`` (True: the parallel CPU path keeps all Taichi threads in one
     launch for many steps, :meth:`~taichi_dem.engine.Engine.run_team`; False: one launch per
-    parallel loop; the same bits either way).
+    parallel loop; the same bits either way), ``reorder`` (True: renumber the particles on the
+    device in cell order at every list build, for memory locality; the user's order is kept
+    for everything this class returns and takes; not with charges).
     """
 
     def __init__(self, domain: Box, model: ContactModel, gravity=(0.0, 0.0, -9.81), dt=None,
                  precision: str = "f64", capacity: int | None = None, skin: float | None = None,
                  max_neighbors: int | None = None, backup_interval: int = 2000,
                  failure_dir: str = ".", max_far_neighbors: int | None = None, sleep: "Sleep | None" = None,
-                 pair_list: str = "auto", cpu_serial: bool | None = None, cpu_team: bool = True):
+                 pair_list: str = "auto", cpu_serial: bool | None = None, cpu_team: bool = True,
+                 reorder: bool = True):
         if not isinstance(domain, Box):
             raise ValueError("Simulation: domain must be a taichi_dem.Box")
         if not isinstance(model, ContactModel):
@@ -140,6 +143,9 @@ class Simulation:
         if cpu_team not in (True, False):
             raise ValueError(f"Simulation: cpu_team must be True or False, got {cpu_team!r}")
         self.cpu_team = cpu_team
+        if reorder not in (True, False):
+            raise ValueError(f"Simulation: reorder must be True or False, got {reorder!r}")
+        self.reorder = reorder
         self._capacity_user = capacity
         self.backup_interval = int(backup_interval)
         self.failure_dir = failure_dir
@@ -316,7 +322,7 @@ class Simulation:
                               vdw_cutoff=self.vdw_cutoff(), coulomb_cutoff=qc, max_far_neighbors=k_far,
                               sleep=self.sleep, half_list=self.pair_list_used() == "half",
                               colored=self.pair_list_used() == "colored", cpu_serial=self.cpu_serial,
-                              cpu_team=self.cpu_team)
+                              cpu_team=self.cpu_team, reorder=self.reorder)
         self._engine_stale = False
         self._push_state()
         if old is not None:
@@ -346,6 +352,7 @@ class Simulation:
         e.mass.from_numpy(pad(mass).astype(rdt) + (np.arange(cap) >= n))  # padding: mass 1
         e.inv_inertia.from_numpy(pad(inv_inertia).astype(rdt))
         e.mat.from_numpy(pad(h["material"]))
+        e.order.from_numpy(np.arange(cap, dtype=np.int32))  # slot = index until a list build reorders
         if e.coulomb:
             e.charge.from_numpy(pad(h["charge"]).astype(rdt))
         self._host_forces = None
@@ -354,9 +361,21 @@ class Simulation:
         e, n = self._engine, self.n_particles
         if n == 0 or self._engine_stale:
             return
-        self._host["position"] = e.x.to_numpy()[:n]
-        self._host["velocity"] = e.v.to_numpy()[:n].astype(float)
-        self._host["angular_velocity"] = e.w.to_numpy()[:n].astype(float)
+        user = self._to_user
+        self._host["position"] = user(e.x.to_numpy()[:n])
+        self._host["velocity"] = user(e.v.to_numpy()[:n].astype(float))
+        self._host["angular_velocity"] = user(e.w.to_numpy()[:n].astype(float))
+
+    def _order(self) -> np.ndarray:
+        """order[p] = the index (as added) of the particle in device slot p."""
+        return self._engine.order.to_numpy()[:self.n_particles]
+
+    def _to_user(self, a, order=None):
+        """Rows of a device array (slot order) put in the order the particles were added."""
+        order = self._order() if order is None else order
+        out = np.empty_like(a)
+        out[order] = a
+        return out
 
     def pair_list_used(self) -> str:
         """The pair list the engine runs: ``pair_list``, with "auto" resolved for the active arch."""
@@ -460,7 +479,8 @@ class Simulation:
             what = (f"{detail}; the particles of this chunk of steps are in an unknown state. Give "
                     "Taichi one thread per worker (ti.init(cpu_max_num_threads=...)) or use cpu_team=False")
         elif code & OVERFLOW:
-            i = int(e.nl.overflow_particle[None])
+            slot = int(e.nl.overflow_particle[None])
+            i = int(self._order()[slot]) if 0 <= slot < self.n_particles else slot
             count = int(e.nl.overflow_count[None])
             what = (f"neighbour-list overflow: particle {i} (and {count - 1} others) has more than "
                     f"{e.K} neighbours within r_i + r_j + skin"
@@ -469,8 +489,9 @@ class Simulation:
                     + f"; raise Simulation(max_neighbors=...) above {e.K} or reduce the skin "
                     f"(now {e.skin:.3g} m)")
         else:
-            i = int(e.bad_particle[None])
-            x = e.x[i].to_numpy() if 0 <= i < self.n_particles else None
+            slot = int(e.bad_particle[None])
+            x = e.x[slot].to_numpy() if 0 <= slot < self.n_particles else None
+            i = int(self._order()[slot]) if 0 <= slot < self.n_particles else slot
             if code & NAN:
                 what = (f"particle {i} has a non-finite position {x}; the time step "
                         f"({self.dt:.3g} s) is likely too large for the contact stiffness, or "
@@ -502,22 +523,24 @@ class Simulation:
                         radius=h["radius"].copy(), material=h["material"].copy(),
                         mass=rho * 4 / 3 * np.pi * h["radius"] ** 3, charge=h["charge"].copy())
         e = self._engine
-        f = e.f.to_numpy()[:n].astype(float)
-        t = e.t.to_numpy()[:n].astype(float)
-        mass = e.mass.to_numpy()[:n].astype(float)
-        v = e.v.to_numpy()[:n].astype(float)
-        w = e.w.to_numpy()[:n].astype(float)
+        order = self._order()
+        user = lambda a: self._to_user(a, order)  # noqa: E731
+        f = user(e.f.to_numpy()[:n].astype(float))
+        t = user(e.t.to_numpy()[:n].astype(float))
+        mass = user(e.mass.to_numpy()[:n].astype(float))
+        v = user(e.v.to_numpy()[:n].astype(float))
+        w = user(e.w.to_numpy()[:n].astype(float))
         if self._kicked:  # device holds half-step velocities: add the closing half kick here, so
             # that the device state never depends on where a run was split
             h = 0.5 * self.dt
             v = v + h * (f / mass[:, None] + np.asarray(self.gravity))
-            w = w + h * t * e.inv_inertia.to_numpy()[:n, None]
+            w = w + h * t * user(e.inv_inertia.to_numpy()[:n])[:, None]
             if e.sleep:
-                still = e.asleep.to_numpy()[:n] == 1
+                still = user(e.asleep.to_numpy()[:n]) == 1
                 v[still] = 0.0
                 w[still] = 0.0
-        return dict(position=e.x.to_numpy()[:n], velocity=v, angular_velocity=w, force=f, torque=t,
-                    radius=e.radius.to_numpy()[:n].astype(float), material=e.mat.to_numpy()[:n],
+        return dict(position=user(e.x.to_numpy()[:n]), velocity=v, angular_velocity=w, force=f, torque=t,
+                    radius=user(e.radius.to_numpy()[:n].astype(float)), material=user(e.mat.to_numpy()[:n]),
                     mass=mass, charge=self._host["charge"].copy())
 
     def n_asleep(self) -> int:
@@ -551,19 +574,26 @@ class Simulation:
         """Everything needed to continue bit for bit: particles, contact history, time, step."""
         self._ensure_ready() if self._engine is None else None
         e, n = self._engine, self.n_particles
+        order = self._order()
+        user = lambda fld: self._to_user(fld.to_numpy()[:n], order)  # noqa: E731
+        count = user(e.nl.count)
+        nb = user(e.nl.nb)
+        live = np.arange(nb.shape[1])[None, :] < count[:, None]
+        nb = np.where(live, order[np.clip(nb, 0, n - 1)], 0)  # partner slots -> particle indices
         ck = dict(self.state(), step=self.step, time=self.time, K=e.K, kicked=self._kicked,
-                  nb=e.nl.nb.to_numpy()[:n], nb_count=e.nl.count.to_numpy()[:n],
-                  x_ref=e.x_ref.to_numpy()[:n], xi=e.xi.to_numpy()[:n], xi_w=e.xi_w.to_numpy()[:n],
-                  force_raw=e.f.to_numpy()[:n], torque_raw=e.t.to_numpy()[:n],
-                  velocity_raw=e.v.to_numpy()[:n], velocity_pred=e.vp.to_numpy()[:n], omega_raw=e.w.to_numpy()[:n])
+                  nb=nb.astype(np.int32), nb_count=count, half=e.half, slot_order=order,
+                  x_ref=user(e.x_ref), xi=user(e.xi), xi_w=user(e.xi_w),
+                  force_raw=user(e.f), torque_raw=user(e.t),
+                  velocity_raw=user(e.v), velocity_pred=user(e.vp), omega_raw=user(e.w))
         if hasattr(e, "mr"):
-            ck.update(mr=e.mr.to_numpy()[:n], mr_w=e.mr_w.to_numpy()[:n])
+            ck.update(mr=user(e.mr), mr_w=user(e.mr_w))
         if e.sleep:
-            ck.update(asleep=e.asleep.to_numpy()[:n], calm=e.calm.to_numpy()[:n])
+            ck.update(asleep=user(e.asleep), calm=user(e.calm))
         return ck
 
     def _restore_history(self, ck):
         e = self._engine
+        self._push_state()  # slots = particle indices again: the checkpoint's arrays are in that order
         n = len(ck["nb_count"])
         cap, k_new = e.capacity, e.K
         k_old = ck["nb"].shape[1]
@@ -580,8 +610,9 @@ class Simulation:
         rows = {"xi": np.asarray(ck["xi"])}
         if "mr" in ck:
             rows["mr"] = np.asarray(ck["mr"])
-        if _rows_are_half(nb, count) != e.half:  # written with the other kind of list
-            nb, count, rows = _convert_rows(nb, count, rows, e.half, k_new)
+        half = bool(ck["half"]) if "half" in ck else _rows_are_half(nb, count)
+        if half != e.half:  # written with the other kind of list
+            nb, count, rows = _convert_rows(nb, count, rows, half, k_new)
             ck = dict(ck, xi=rows["xi"], **({"mr": rows["mr"]} if "mr" in rows else {}))
         put(e.nl.nb, nb, (k_new,))
         put(e.nl.count, count, ())
@@ -601,6 +632,8 @@ class Simulation:
         put(e.vp, ck["velocity_pred"], (3,))
         put(e.w, ck["omega_raw"], (3,))
         e.sort_slabs(n)
+        if e.reorder_on and "slot_order" in ck:  # the slots the run had: the same sums, the same bits
+            e.set_order(n, np.asarray(ck["slot_order"], dtype=np.int32))
         self._forces_valid = True
         self._kicked = bool(ck.get("kicked", True))
 
@@ -623,10 +656,12 @@ def _rows_are_half(nb, count) -> bool:
     return not np.any(j < i)
 
 
-def _convert_rows(nb, count, rows, to_half, k):
+def _convert_rows(nb, count, rows, from_half, k):
     """List rows and their history (xi, mr: the pair's state seen from the row's particle) from a
-    full list to a half one (keep j > i) or back (add j's row, history negated, as the gather
-    sees it from j). For restoring a checkpoint into a Simulation with another ``pair_list``."""
+    full list to a half one (keep j > i) or back (each pair once in some row: add the partner's
+    row, history negated, as the gather sees it from j). For restoring a checkpoint into a
+    Simulation with another ``pair_list``."""
+    to_half = not from_half
     n = len(count)
     pairs = [(i, int(nb[i, q]), q) for i in range(n) for q in range(int(count[i]))]
     new_nb = np.zeros((n, k), dtype=nb.dtype)
@@ -644,7 +679,7 @@ def _convert_rows(nb, count, rows, to_half, k):
         new_count[i] = c + 1
 
     for i, j, q in pairs:
-        if j > i:
+        if from_half or j > i:
             add(i, j, (i, q), 1)
             if not to_half:
                 add(j, i, (i, q), -1)

@@ -61,11 +61,14 @@ def test_neighbour_list_matches_brute_force(table1, pair_list):
     dist = np.linalg.norm(d, axis=2)
     want = dist < rad[:, None] + rad[None, :] + e.skin
     np.fill_diagonal(want, False)
-    if pair_list != "full":  # half list: each pair once, in the row of the lower index
-        want &= np.arange(n)[None, :] > np.arange(n)[:, None]
-    for i in range(n):
-        got = set(nb[i, :cnt[i]].tolist())
-        assert got == set(np.flatnonzero(want[i]).tolist()), f"particle {i}"
+    if pair_list == "full":  # each pair in both rows
+        for i in range(n):
+            got = set(nb[i, :cnt[i]].tolist())
+            assert got == set(np.flatnonzero(want[i]).tolist()), f"particle {i}"
+    else:  # half list: each pair once, in one of its two rows (slots are renumbered by reorder)
+        rows = [(min(i, j), max(i, j)) for i in range(n) for j in nb[i, :cnt[i]].tolist()]
+        assert len(rows) == len(set(rows)), "a pair is listed twice"
+        assert set(rows) == {(i, j) for i, j in zip(*np.nonzero(np.triu(want, 1)))}
 
 
 def test_fixed_seed_run_is_bit_reproducible(table1):
@@ -180,6 +183,48 @@ def test_blow_up_stops_with_step_particle_and_dump(table1, tmp_path):
     assert exc.value.particle in (0, 1) and exc.value.step > 0
     last = np.load(exc.value.dump)
     assert last["position"].shape == (2, 3) and np.all(np.isfinite(last["position"]))
+
+
+def test_failure_names_the_particle_by_its_index_not_its_device_slot(table1, tmp_path):
+    """The device renumbers particles in cell order at list builds (reorder=True); a failure
+    still names the particle as the user added it, and the dump is in the user's order."""
+    powder, steel = table1
+    model = model_for(powder, steel)
+    box = td.Box(lo=(0, 0, 0), hi=(60 * R, 6 * R, 6 * R))
+    sim = td.Simulation(domain=box, model=model, gravity=(0, 0, 0), failure_dir=str(tmp_path),
+                        backup_interval=1)
+    x = np.array([[(56 - 3 * k) * R, 3 * R, 3 * R] for k in range(16)])  # right to left
+    sim.add_particles(position=x, radius=R, material=powder)
+    sim.add_particles(position=[[4 * R, 3 * R, 3 * R], [4 * R, 3 * R, 3.2 * R]], radius=R, material=powder)
+    with pytest.raises(SimulationError, match=r"step \d+: particle 1[67] left the domain") as exc:
+        sim.run(steps=2000)
+    assert exc.value.particle in (16, 17)
+    assert not np.array_equal(sim._order(), np.arange(18))  # the slots really were renumbered
+    last = np.load(exc.value.dump)
+    np.testing.assert_array_equal(last["position"][:16], x)  # the resting row, in the user's order
+
+
+@pytest.mark.parametrize("pair_list", ["full", "colored"])
+def test_reorder_changes_nothing_but_the_device_order(table1, pair_list):
+    """With and without renumbering the slots at list builds the run is the same to round-off
+    (the sums run in another order), across several rebuilds: in the half lists a pair whose
+    owner becomes the higher slot keeps its history (found in the partner's row, mirrored)."""
+    powder, steel = table1
+
+    def run(reorder):
+        s = dense_cloud(powder, steel, "f64", seed=4, rolling="epsd")
+        s.pair_list, s.reorder, s._skin_user = pair_list, reorder, 0.4e-6  # thin skin: many builds
+        s.run(steps=300)
+        return s
+
+    a, b = run(False), run(True)
+    assert b.n_rebuilds >= 3 and a.n_rebuilds == b.n_rebuilds
+    assert not np.array_equal(b._order(), np.arange(b.n_particles))
+    sa, sb = a.state(), b.state()
+    np.testing.assert_array_equal(sa["radius"], sb["radius"])  # the user's order
+    np.testing.assert_allclose(sa["position"], sb["position"], rtol=0, atol=1e-14)
+    for k in ("force", "torque"):
+        assert np.abs(sa[k] - sb[k]).max() < 1e-7 * np.abs(sa[k]).max(), k
 
 
 def test_neighbour_overflow_is_reported(table1):
