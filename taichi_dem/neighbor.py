@@ -130,7 +130,11 @@ class NeighborList:
     def min_image(self, d):
         for a in ti.static(range(3)):
             if ti.static(self.periodic[a]):
-                d[a] -= self.L[a] * ti.round(d[a] * self.inv_L[a])  # multiply: no division per pair
+                # both centres lie in [lo, hi), so |d| < L: one compare instead of round(d / L)
+                if d[a] > 0.5 * self.L[a]:
+                    d[a] -= self.L[a]
+                elif d[a] < -0.5 * self.L[a]:
+                    d[a] += self.L[a]
         return d
 
     @ti.func
