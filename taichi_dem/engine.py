@@ -69,6 +69,14 @@ class TeamTimeout(RuntimeError):
     """A CPU team worker never reached a barrier (fewer pool threads than workers)."""
 
 
+def slot_major(fld, cap: int, k: int):
+    """Place a (cap, k) field of list rows slot by slot in memory ([k][cap], indexed [i, k]):
+    rows are walked in slot order, so slot k of consecutive particles shares cache lines and
+    pages, where a particle-major row would touch a new page every few particles."""
+    ti.root.dense(ti.j, k).dense(ti.i, cap).place(fld)
+    return fld
+
+
 def team_threads() -> int:
     """Workers of a CPU team: one per thread of Taichi's pool (``cpu_max_num_threads``)."""
     return int(ti.lang.impl.current_cfg().cpu_max_num_threads)
@@ -203,12 +211,12 @@ class Engine:
         if self.coulomb:
             self.charge = ti.field(real, cap)
         # -- contact history, aligned with the neighbour list rows; walls get their own slots
-        self.xi = vec(real, (cap, self.K))
-        self.xi_tmp = vec(real, (cap, self.K))
+        self.xi = slot_major(ti.Vector.field(3, real), cap, self.K)
+        self.xi_tmp = slot_major(ti.Vector.field(3, real), cap, self.K)
         self.xi_w = vec(real, (cap, nw))
         if self.rolling == EPSD:
-            self.mr = vec(real, (cap, self.K))
-            self.mr_tmp = vec(real, (cap, self.K))
+            self.mr = slot_major(ti.Vector.field(3, real), cap, self.K)
+            self.mr_tmp = slot_major(ti.Vector.field(3, real), cap, self.K)
             self.mr_w = vec(real, (cap, nw))
         # -- parameters: material-pair table, walls
         m = max(n_materials, 1)

@@ -41,9 +41,11 @@ class NeighborList:
         self.cell_fill = ti.field(ti.i32, shape=self.n_cells)
         self.cell_of = ti.field(ti.i32, shape=self.capacity)
         self.sorted_ids = ti.field(ti.i32, shape=self.capacity)
-        self.nb = ti.field(ti.i32, shape=(self.capacity, self.K))       # current list
+        self.nb = ti.field(ti.i32)       # current list, slot by slot in memory (see engine.slot_major)
+        ti.root.dense(ti.j, self.K).dense(ti.i, self.capacity).place(self.nb)
         self.count = ti.field(ti.i32, shape=self.capacity)
-        self.nb_new = ti.field(ti.i32, shape=(self.capacity, self.K))   # list being built
+        self.nb_new = ti.field(ti.i32)   # list being built
+        ti.root.dense(ti.j, self.K).dense(ti.i, self.capacity).place(self.nb_new)
         self.count_new = ti.field(ti.i32, shape=self.capacity)
         self.contact_extra = float(contact_extra)
         self.half = bool(half)  # half list: row i holds only j > i (each pair once)
