@@ -57,7 +57,8 @@ from .walls import wall_geometry
 
 REBUILD, NAN, LEFT_DOMAIN = 1, 2, 4
 SPREAD = 1024  # loop iterations per slab in the coloured force loop (see compute_forces)
-SERIAL_BELOW = 2048  # fewer particles (capacity): always one thread on a CPU (see PathChooser)
+SERIAL_BELOW = 2048  # fewer particles (capacity): always one thread on a CPU (see PathChooser) ...
+SERIAL_BELOW_TEAM = 512  # ... or this many, where the parallel path is a CPU team (no launch per step)
 ROLL_INERTIA = 1.4  # (I + m r²) / (m r²) of a solid sphere (I = 2/5 m r²): rolling about the contact
 MAX_FUSED = 1000  # most steps per run_serial/run_team launch (keeps Ctrl-C and progress responsive)
 TEAM_STRIDE = 1024  # loop iterations between two team workers (Taichi's CPU blocks are <= 1024)
@@ -99,7 +100,10 @@ class PathChooser:
     only. ``fixed``: True or False to skip the timing. Otherwise it times PROBE steps of each
     path, keeps the faster for HOLD steps, then times the other again (scenes change as they run:
     a spreading heap moves, a bed settles). A parallel loop costs ~0.1 ms to start on the CPU, so
-    below a few thousand particles one thread wins; on a GPU the parallel path always does."""
+    with one launch per loop one thread wins below a few thousand particles (SERIAL_BELOW); the
+    CPU team pays no launch per step and is timed from SERIAL_BELOW_TEAM particles (the default
+    spreading case, 872 particles, runs 25 % faster for it). On a GPU the parallel path always
+    runs."""
 
     PROBE, HOLD = 200, 20000  # at most; ~2e6 particle-steps per probe for large scenes
 
@@ -250,13 +254,14 @@ class Engine:
             self._int_state = [self.mat, self.order] + ([self.asleep, self.calm] if self.sleep else [])
         cfg = ti.lang.impl.current_cfg()
         on_cpu = cfg.arch in (ti.x64, ti.arm64)
-        if not on_cpu:
-            cpu_serial = False
-        elif cfg.cpu_max_num_threads == 1 or self.capacity < SERIAL_BELOW:
-            cpu_serial = True if cpu_serial is None else cpu_serial
-        self.path = PathChooser(cpu_serial, self.capacity)
         self.team_size = team_threads() if on_cpu else 1
         self.team = bool(cpu_team) and self.team_size >= 2
+        if not on_cpu:
+            cpu_serial = False
+        elif cfg.cpu_max_num_threads == 1 or self.capacity < (SERIAL_BELOW_TEAM if self.team
+                                                               else SERIAL_BELOW):
+            cpu_serial = True if cpu_serial is None else cpu_serial
+        self.path = PathChooser(cpu_serial, self.capacity)
         if self.team:
             self.team_bar = ti.field(ti.i32, shape=())      # barrier arrivals (monotonic per launch)
             self.team_code = ti.field(ti.i32, shape=self.team_size)
