@@ -466,8 +466,9 @@ class Engine:
         return lo, hi
 
     @ti.func
-    def team_forces(self, w, lo, hi, n, t, dt, hist_dt, phase, zero):
-        """The force phases of one step on worker w: its slabs colour by colour, or its rows."""
+    def team_forces(self, lo, hi, t, dt, hist_dt, phase, zero):
+        """The force phases of one step on a worker: its slabs [lo, hi) colour by colour, or its
+        rows [lo, hi)."""
         if ti.static(self.colored):
             for colour in ti.static(range(3)):
                 if phase >= 0:
@@ -521,7 +522,7 @@ class Engine:
                         code |= REBUILD
                     done += 1
                 if code == 0 and phase >= 0:
-                    phase = self.team_forces(w, lo, hi, n, t, ti.cast(dt, self.real), ti.cast(hist, self.real),
+                    phase = self.team_forces(lo, hi, t, ti.cast(dt, self.real), ti.cast(hist, self.real),
                                              phase, zero)
         if w == 0:
             self.team_out[None] = 8 * done + code
@@ -775,15 +776,10 @@ class Engine:
             self.particle_forces(i, t, dt, hist_dt)
 
     def serial(self) -> bool:
-        """Run this stretch on one thread (:meth:`run_serial`, :meth:`compute_forces_serial`)?
+        """Run this stretch on one thread (:meth:`run_serial`)?
         The two paths give the same bits, so this is a speed decision only (see
         :class:`PathChooser`)."""
         return self.path.serial
-
-    def compute_forces_serial(self, n: int, t: float, dt: float, hist_dt: float):
-        """:meth:`compute_forces` on one thread, row after row (the half lists need neither
-        atomics nor colouring then): :meth:`run_serial` with no steps."""
-        self.run_serial(n, 0, dt, t, hist_dt, 1)
 
     @ti.func
     def rows_in_order(self, n, t, dt, hist_dt):

@@ -392,9 +392,11 @@ class Simulation:
         if not self._forces_valid:
             self._rebuild(self.step)
             self._engine.zero_forces(self.n_particles)
-            self._take_backup()  # the state to fall back on if even these forces fail
+            if self._backup is None:  # something to fall back on if even the first forces fail
+                self._take_backup()
             self._engine.forces(self.n_particles, self.time, self.dt, 0.0)
             self._forces_valid = True
+            self._take_backup()
 
     def _rebuild(self, step):
         code = self._engine.rebuild(self.n_particles)
