@@ -249,9 +249,15 @@ class Engine:
             self.xi_w_tmp = vec(real, (cap, nw))
             if self.rolling == EPSD:
                 self.mr_w_tmp = vec(real, (cap, nw))
-            self._vec_state = [self.x, self.x_ref, self.v, self.vp, self.w, self.f, self.t]
-            self._real_state = [self.radius, self.mass, self.inv_inertia]
-            self._int_state = [self.mat, self.order] + ([self.asleep, self.calm] if self.sleep else [])
+            # (field, scratch) pairs that apply_perm carries over
+            self._perm_state = ([(f, self.tmp_v) for f in (self.x, self.x_ref, self.v, self.vp, self.w,
+                                                            self.f, self.t)]
+                                + [(f, self.tmp_r) for f in (self.radius, self.mass, self.inv_inertia)]
+                                + [(f, self.tmp_i) for f in [self.mat, self.order]
+                                   + ([self.asleep, self.calm] if self.sleep else [])])
+            epsd = self.rolling == EPSD
+            self._perm_rows = [(self.xi, self.xi_tmp)] + ([(self.mr, self.mr_tmp)] if epsd else [])
+            self._perm_walls = [(self.xi_w, self.xi_w_tmp)] + ([(self.mr_w, self.mr_w_tmp)] if epsd else [])
         cfg = ti.lang.impl.current_cfg()
         on_cpu = cfg.arch in (ti.x64, ti.arm64)
         self.team_size = team_threads() if on_cpu else 1
@@ -662,46 +668,32 @@ class Engine:
         (partner slots renumbered) and their history."""
         for p in range(n):
             self.inv[self.perm[p]] = p
-        for fld in ti.static(self._vec_state):
+        for fld, tmp in ti.static(self._perm_state):
             for p in range(n):
-                self.tmp_v[p] = ti.cast(fld[self.perm[p]], ti.f64)
+                tmp[p] = ti.cast(fld[self.perm[p]], tmp.dtype)
             for p in range(n):
-                fld[p] = ti.cast(self.tmp_v[p], fld.dtype)
-        for fld in ti.static(self._real_state):
-            for p in range(n):
-                self.tmp_r[p] = ti.cast(fld[self.perm[p]], ti.f64)
-            for p in range(n):
-                fld[p] = ti.cast(self.tmp_r[p], fld.dtype)
-        for fld in ti.static(self._int_state):
-            for p in range(n):
-                self.tmp_i[p] = fld[self.perm[p]]
-            for p in range(n):
-                fld[p] = self.tmp_i[p]
+                fld[p] = ti.cast(tmp[p], fld.dtype)
         for p in range(n):
             q = self.perm[p]
             c = self.nl.count[q]
             self.nl.count_new[p] = c
             for k in range(c):
                 self.nl.nb_new[p, k] = self.inv[self.nl.nb[q, k]]
-                self.xi_tmp[p, k] = self.xi[q, k]
-                if ti.static(self.rolling == EPSD):
-                    self.mr_tmp[p, k] = self.mr[q, k]
+                for fld, tmp in ti.static(self._perm_rows):
+                    tmp[p, k] = fld[q, k]
             for w in ti.static(range(max(self.n_walls, 1))):
-                self.xi_w_tmp[p, w] = self.xi_w[q, w]
-                if ti.static(self.rolling == EPSD):
-                    self.mr_w_tmp[p, w] = self.mr_w[q, w]
+                for fld, tmp in ti.static(self._perm_walls):
+                    tmp[p, w] = fld[q, w]
         for p in range(n):
             c = self.nl.count_new[p]
             self.nl.count[p] = c
             for k in range(c):
                 self.nl.nb[p, k] = self.nl.nb_new[p, k]
-                self.xi[p, k] = self.xi_tmp[p, k]
-                if ti.static(self.rolling == EPSD):
-                    self.mr[p, k] = self.mr_tmp[p, k]
+                for fld, tmp in ti.static(self._perm_rows):
+                    fld[p, k] = tmp[p, k]
             for w in ti.static(range(max(self.n_walls, 1))):
-                self.xi_w[p, w] = self.xi_w_tmp[p, w]
-                if ti.static(self.rolling == EPSD):
-                    self.mr_w[p, w] = self.mr_w_tmp[p, w]
+                for fld, tmp in ti.static(self._perm_walls):
+                    fld[p, w] = tmp[p, w]
 
     def set_order(self, n: int, order):
         """Put the particles, pushed in the Simulation's order, into the slots ``order`` names
