@@ -22,7 +22,7 @@ Pair lists (``Simulation(pair_list=...)``):
   atomics. Both sides of a pair evaluate the same expressions on exactly negated inputs, so the
   pair forces cancel bit for bit (momentum is conserved to round-off) and a run is reproducible
   on any backend.
-* "half": each pair once (row of the lower index), both particles updated with float atomics;
+* "half": each pair once (in one of its two rows), both particles updated with float atomics;
   the sums are order-dependent on a GPU.
 * "colored": each pair once, without atomics: the particles are grouped in slabs one list range
   thick and the slabs of one colour (index mod 3) run in parallel, one colour after the other,
@@ -33,9 +33,9 @@ CPU paths: a parallel loop costs ~0.1 ms to start (the thread pool's workers are
 step has four of them (integrate, three colours). So on a CPU the parallel path is a *team*
 (:meth:`Engine.run_team`): one launch runs up to MAX_FUSED whole steps on all Taichi threads,
 which stay in the kernel and meet at spin barriers between the phases (~1 µs each); each
-worker keeps the same particles in every phase and step, so their data stay in its cache. A small scene runs the same steps on one thread
-(:meth:`Engine.run_serial`); :class:`PathChooser` times the two and keeps the faster. All paths
-give the same bits.
+worker keeps the same particles in every phase and step, so their data stay in its cache. A
+small scene runs the same steps on one thread (:meth:`Engine.run_serial`); :class:`PathChooser`
+times the two and keeps the faster. All paths give the same bits.
 
 Memory order: at every list build the slots are renumbered in cell order (the coloured list:
 slab by slab), so that the rows walked one after another and a particle's partners lie close in

@@ -48,7 +48,7 @@ class NeighborList:
         ti.root.dense(ti.j, self.K).dense(ti.i, self.capacity).place(self.nb_new)
         self.count_new = ti.field(ti.i32, shape=self.capacity)
         self.contact_extra = float(contact_extra)
-        self.half = bool(half)  # half list: row i holds only j > i (each pair once)
+        self.half = bool(half)  # half list: row i holds only j > i as built (each pair once)
         self.far = far_range > 0.0
         self.far_range = float(far_range)
         self.K_far = int(max_far)

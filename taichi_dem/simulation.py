@@ -652,7 +652,8 @@ class Simulation:
 
 
 def _rows_are_half(nb, count) -> bool:
-    """A half list holds each pair once, in the row of its lower index; a full list both ways."""
+    """A half list holds each pair once, in the row of its lower index; a full list both ways.
+    For checkpoints written before the slots were renumbered; newer ones record ``half``."""
     i = np.repeat(np.arange(len(count)), count)
     j = nb[np.arange(nb.shape[1])[None, :] < count[:, None]]
     return not np.any(j < i)
