@@ -596,9 +596,7 @@ class Engine:
         if code == 0:
             self.remap_history(n)
             self.sort_slabs(n)
-            if self.reorder_on:
-                self.reorder(n)
-                self.sort_slabs(n)  # slots now run slab by slab
+            self.reorder(n)
         return code
 
     def sort_slabs(self, n: int):
@@ -661,6 +659,7 @@ class Engine:
         else:
             self.nl.cell_major(n, self.perm)
         self.apply_perm(n)
+        self.sort_slabs(n)  # the slots now run slab by slab
 
     @ti.kernel
     def apply_perm(self, n: ti.i32):
@@ -702,7 +701,7 @@ class Engine:
         perm[:n] = order
         self.perm.from_numpy(perm)
         self.apply_perm(n)
-        self.sort_slabs(n)
+        self.sort_slabs(n)  # as reorder leaves them
 
     # ------------------------------------------------------------------ forces
     @ti.func
