@@ -25,16 +25,23 @@ Pair lists (``Simulation(pair_list=...)``):
 * "half": each pair once (in one of its two rows), both particles updated with float atomics;
   the sums are order-dependent on a GPU.
 * "colored": each pair once, without atomics: the particles are grouped in slabs one list range
-  thick and the slabs of one colour (index mod 3) run in parallel, one colour after the other,
-  so no two running tasks update the same particle. Deterministic on any number of threads;
-  meant for CPUs (a GPU wants more parallelism than slabs give). The default on a CPU.
+  thick, so a particle's partners are in its own or the two adjacent slabs. What the rows of a
+  slab add to a particle goes to one of three partial sums of that particle (from its own slab,
+  the slab before, the slab after; :meth:`Engine.push`), each written by one slab only and in
+  row order, and :meth:`Engine.finish_forces` adds the three in a fixed order. So any number of
+  slabs may run at once, in any order, and the sums are the same bits on any number of threads;
+  meant for CPUs (a GPU wants more parallelism than slabs give). The default on a CPU. (The
+  name is from its first version, which ran the slabs in three colours, one colour pass after
+  another: three passes over the data per step, 45 % slower on the 200k bed on one thread.)
 
-CPU paths: a parallel loop costs ~0.1 ms to start (the thread pool's workers are woken), and a
-step has four of them (integrate, three colours). So on a CPU the parallel path is a *team*
-(:meth:`Engine.run_team`): one launch runs up to MAX_FUSED whole steps on all Taichi threads,
-which stay in the kernel and meet at spin barriers between the phases (~1 µs each); each
-worker keeps the same particles in every phase and step, so their data stay in its cache. A
-small scene runs the same steps on one thread (:meth:`Engine.run_serial`); :class:`PathChooser`
+CPU paths: a parallel loop costs ~0.1 ms to start (the thread pool's workers are woken). So on a
+CPU the parallel path is a *team* (:meth:`Engine.run_team`): one launch runs up to MAX_FUSED
+whole steps on all Taichi threads, which stay in the kernel and meet at spin barriers between
+the phases (~1 µs each); each worker keeps the same particles in every phase and step, so
+their data stay in its cache. With the coloured list a worker walks its run of slabs once per
+step and settles (sums and drifts) each slab as soon as its neighbours have run, while it is
+still in the cache; only the two end slabs of each run wait for the next barrier. A small
+scene runs the same steps on one thread (:meth:`Engine.run_serial`); :class:`PathChooser`
 times the two and keeps the faster. All paths give the same bits.
 
 Memory order: at every list build the slots are renumbered in cell order (the coloured list:
@@ -209,6 +216,10 @@ class Engine:
         self.mass = ti.field(real, cap)
         self.inv_inertia = ti.field(real, cap)
         self.mat = ti.field(ti.i32, cap)
+        if colored:  # partial sums of f and t: [i, 0] from i's own slab, [i, 1] / [i, 2] from the
+            self.f_s = vec(real, (cap, 3))  # slab before / after it (see push)
+            self.t_s = vec(real, (cap, 3))
+        self._parts = (self.f_s, self.t_s) if colored else (self.f, self.t)  # what push writes
         if self.sleep:
             self.asleep = ti.field(ti.i32, cap)  # 0 awake, 1 asleep, 2 woken (history to reset)
             self.calm = ti.field(ti.i32, cap)
@@ -321,7 +332,7 @@ class Engine:
                 self.asleep[i] = 0
                 self.calm[i] = 0
             if self.asleep[i] == 1:
-                if ti.static(self.half):
+                if ti.static(self.half and not self.colored):
                     self.f[i] = ti.Vector.zero(self.real, 3)
                     self.t[i] = ti.Vector.zero(self.real, 3)
                 moving = False
@@ -329,7 +340,7 @@ class Engine:
             a = self.f[i] / self.mass[i] + g
             v = self.v[i] + k * a
             w = self.w[i] + k * self.inv_inertia[i] * self.t[i]
-            if ti.static(self.half):  # the force kernel accumulates with atomics: start from zero
+            if ti.static(self.half and not self.colored):  # atomics accumulate into f: start from 0
                 self.f[i] = ti.Vector.zero(self.real, 3)
                 self.t[i] = ti.Vector.zero(self.real, 3)
             if ti.static(self.sleep):
@@ -373,10 +384,16 @@ class Engine:
         cost. ``first`` = 1: evaluate the forces at t0 first (history advanced by hist_dt0), as
         :meth:`compute_forces` does. Stops after the drift of a step that needs a list rebuild
         or failed, before its forces. Returns 8 · (steps whose drift ran) + that step's
-        REBUILD/NAN/LEFT bits (0 if none). Time advances by repeated addition, as on the host."""
+        REBUILD/NAN/LEFT bits (0 if none). Time advances by repeated addition, as on the host.
+        With the coloured list the next step's drift runs inside the force pass, slab by slab
+        as each slab's forces are complete (:meth:`slab_pass`)."""
         done = 0
         code = 0
         t = t0
+        drifted = False  # the coming step's drift ran inside the last force pass
+        c_f = 0
+        d2_f = 0.0
+        self.bad_particle[None] = n
         ti.loop_config(serialize=True)
         for s in range(steps + first):
             if code == 0:
@@ -384,19 +401,34 @@ class Engine:
                 if s < first:  # the forces of a step already drifted (or of the start)
                     hist = hist_dt0
                 else:
-                    self.bad_particle[None] = n
                     t_old = t
                     t = t + dt
-                    max_d2 = 0.0
-                    for i in range(n):
-                        c, d2 = self.advance(i, dt, dt, t_old)
-                        code |= c
-                        max_d2 = ti.max(max_d2, d2)
+                    code |= c_f
+                    max_d2 = d2_f
+                    if not drifted:
+                        for i in range(n):
+                            c, d2 = self.advance(i, dt, dt, t_old)
+                            code |= c
+                            max_d2 = ti.max(max_d2, d2)
                     if max_d2 > 0.25 * self.skin * self.skin:
                         code |= REBUILD
                     done += 1
+                drifted = False
+                c_f = 0
+                d2_f = 0.0
                 if code == 0:
-                    self.rows_in_order(n, t, ti.cast(dt, self.real), ti.cast(hist, self.real))
+                    dtr = ti.cast(dt, self.real)
+                    hr = ti.cast(hist, self.real)
+                    if ti.static(self.colored):
+                        fuse = s + 1 < steps + first
+                        c1, d1 = self.slab_pass(0, self.nl.n_slabs, t, dtr, hr, fuse, dt)
+                        c2, d2e = self.edge_slabs(0, self.nl.n_slabs, t, fuse, dt)
+                        c_f = c1 | c2
+                        d2_f = ti.max(d1, d2e)
+                        drifted = fuse
+                    else:
+                        for i in range(n):
+                            self.row(i, t, dtr, hr)
         return 8 * done + code
 
 
@@ -421,8 +453,9 @@ class Engine:
         """:meth:`run_serial` on every Taichi thread: one loop iteration per worker (TEAM_STRIDE
         apart, so each lands on its own pool thread) that stays for all the steps. Each worker
         owns the same particles in every phase and step (a run of slabs with the coloured list,
-        a range of rows otherwise), so their data stay in its core's cache; each phase
-        (integrate; the forces, colour by colour) ends in a spin barrier. Every worker reads the
+        a range of rows otherwise), so their data stay in its core's cache; each phase ends in
+        a spin barrier (coloured list: its slabs in order, each finished slab drifted at once;
+        then the two slabs at its ends; others: integrate, forces). Every worker reads the
         same combined rebuild/failure bits after the integrate barrier, so all stop at the same
         step. ``zero`` must be 0 (a value the compiler cannot see, so the spin's atomic read is
         not folded away). Returns as run_serial does, or TEAM_FAILED if a barrier timed out."""
@@ -473,22 +506,56 @@ class Engine:
 
     @ti.func
     def team_forces(self, lo, hi, t, dt, hist_dt, phase, zero):
-        """The force phases of one step on a worker: its slabs [lo, hi) colour by colour, or its
-        rows [lo, hi)."""
-        if ti.static(self.colored):
-            for colour in ti.static(range(3)):
-                if phase >= 0:
-                    s = lo + (colour - lo % 3 + 3) % 3  # its first slab of this colour
-                    while s < hi:
-                        for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
-                            self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
-                        s += 3
-                    phase = self.team_barrier(phase, zero)
-        else:
-            for i in range(lo, hi):
-                self.row(i, t, dt, hist_dt)
-            phase = self.team_barrier(phase, zero)
-        return phase
+        """The force phase of one step on a worker (rows [lo, hi); not the coloured list)."""
+        for i in range(lo, hi):
+            self.row(i, t, dt, hist_dt)
+        return self.team_barrier(phase, zero)
+
+    @ti.func
+    def settle_slab(self, q, fuse, dt_drift, t):
+        """Slab q's forces are complete: add up each particle's three partial sums
+        (:meth:`finish_forces`) and, with ``fuse``, kick and drift it (:meth:`advance`, time step
+        dt_drift, from t). Returns (NAN/LEFT bits, max squared displacement) of the drifts."""
+        code = 0
+        max_d2 = 0.0
+        for p in range(self.nl.slab_start[q], self.nl.slab_start[q + 1]):
+            i = self.nl.slab_ids[p]
+            self.finish_forces(i)
+            if fuse:
+                c, d2 = self.advance(i, dt_drift, dt_drift, t)
+                code |= c
+                max_d2 = ti.max(max_d2, d2)
+        return code, max_d2
+
+    @ti.func
+    def slab_pass(self, lo, hi, t, dt, hist_dt, fuse, dt_drift):
+        """The rows of slabs [lo, hi) in order. A slab's forces are complete once it and its two
+        neighbours have run, so after slab s the slab s - 1 is settled (:meth:`settle_slab`)
+        while its data are still in this core's cache; the two end slabs lo and hi - 1 wait for
+        the neighbouring workers (:meth:`edge_slabs`). One pass over the data per step."""
+        code = 0
+        max_d2 = 0.0
+        for s in range(lo, hi):
+            for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
+                self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
+            if s - 1 > lo:
+                c, d2 = self.settle_slab(s - 1, fuse, dt_drift, t)
+                code |= c
+                max_d2 = ti.max(max_d2, d2)
+        return code, max_d2
+
+    @ti.func
+    def edge_slabs(self, lo, hi, t, fuse, dt_drift):
+        """Settle the end slabs lo and hi - 1 of a share, after every worker's :meth:`slab_pass`."""
+        code = 0
+        max_d2 = 0.0
+        if hi > lo:
+            code, max_d2 = self.settle_slab(lo, fuse, dt_drift, t)
+        if hi - 1 > lo:
+            c, d2 = self.settle_slab(hi - 1, fuse, dt_drift, t)
+            code |= c
+            max_d2 = ti.max(max_d2, d2)
+        return code, max_d2
 
     @ti.func
     def team_worker(self, w, n, steps, dt, t0, hist_dt0, first, zero):
@@ -496,6 +563,7 @@ class Engine:
         done = 0
         code = 0
         t = t0
+        drifted = False  # the coming step's drift ran inside the last force pass
         lo, hi = self.team_share(w, n)
         p_lo, p_hi = lo, hi  # the particles it integrates: those of its slabs, or its rows
         if ti.static(self.colored):
@@ -508,18 +576,19 @@ class Engine:
                 else:
                     t_old = t
                     t = t + dt
-                    c_w = 0
-                    d2_w = 0.0
-                    for p in range(p_lo, p_hi):
-                        i = p
-                        if ti.static(self.colored):
-                            i = self.nl.slab_ids[p]
-                        ci, d2 = self.advance(i, dt, dt, t_old)
-                        c_w |= ci
-                        d2_w = ti.max(d2_w, d2)
-                    self.team_code[w] = c_w
-                    self.team_d2[w] = d2_w
-                    phase = self.team_barrier(phase, zero)
+                    if not drifted:
+                        c_w = 0
+                        d2_w = 0.0
+                        for p in range(p_lo, p_hi):
+                            i = p
+                            if ti.static(self.colored):
+                                i = self.nl.slab_ids[p]
+                            ci, d2 = self.advance(i, dt, dt, t_old)
+                            c_w |= ci
+                            d2_w = ti.max(d2_w, d2)
+                        self.team_code[w] = c_w
+                        self.team_d2[w] = d2_w
+                        phase = self.team_barrier(phase, zero)
                     max_d2 = 0.0
                     for v in range(self.team_size):
                         code |= self.team_code[v]
@@ -527,9 +596,22 @@ class Engine:
                     if max_d2 > 0.25 * self.skin * self.skin:
                         code |= REBUILD
                     done += 1
+                drifted = False
                 if code == 0 and phase >= 0:
-                    phase = self.team_forces(lo, hi, t, ti.cast(dt, self.real), ti.cast(hist, self.real),
-                                             phase, zero)
+                    dtr = ti.cast(dt, self.real)
+                    hr = ti.cast(hist, self.real)
+                    if ti.static(self.colored):
+                        fuse = s + 1 < steps + first
+                        c1, d1 = self.slab_pass(lo, hi, t, dtr, hr, fuse, dt)
+                        phase = self.team_barrier(phase, zero)
+                        if phase >= 0:
+                            c2, d2e = self.edge_slabs(lo, hi, t, fuse, dt)
+                            self.team_code[w] = c1 | c2
+                            self.team_d2[w] = ti.max(d1, d2e)
+                            phase = self.team_barrier(phase, zero)
+                        drifted = fuse
+                    else:
+                        phase = self.team_forces(lo, hi, t, dtr, hr, phase, zero)
         if w == 0:
             self.team_out[None] = 8 * done + code
 
@@ -737,21 +819,23 @@ class Engine:
         are only re-evaluated, e.g. at start-up, so history is never advanced twice).
 
         Coloured half list: the particles are grouped in slabs (see :class:`NeighborList`) and
-        the slabs of one colour (slab index mod 3) run in parallel, one colour after the other;
-        a particle's partners lie in its own or the two adjacent slabs, so no two tasks running
-        together write the same particle and the updates need no atomics."""
+        every slab runs as its own task; a particle's partners lie in its own or the two
+        adjacent slabs, and what a slab adds to a particle goes to that particle's partial sum
+        for this slab (own, before, after), which no other slab writes (:meth:`push`): no
+        atomics, and each sum is taken in one fixed order. :meth:`finish_forces` adds the three."""
         dt = ti.cast(dt_, self.real)
         hist_dt = ti.cast(hist_dt_, self.real)
         if ti.static(self.colored):
-            for colour in ti.static(range(3)):
-                # Taichi's CPU backend hands each thread blocks of 512-1024 loop iterations, so a
-                # loop over a few slabs would run on one thread: iterate SPREAD times per slab and
-                # let the first iteration of each stride do the slab's work.
-                for it in range(ti.static(self.nl.slabs_of_colour(colour) * SPREAD)):
-                    if it % SPREAD == 0:
-                        s = colour + 3 * (it // SPREAD)
-                        for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
-                            self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
+            # Taichi's CPU backend hands each thread blocks of 512-1024 loop iterations, so a
+            # loop over a few slabs would run on one thread: iterate SPREAD times per slab and
+            # let the first iteration of each stride do the slab's work.
+            for it in range(ti.static(self.nl.n_slabs * SPREAD)):
+                if it % SPREAD == 0:
+                    s = it // SPREAD
+                    for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
+                        self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
+            for i in range(n):
+                self.finish_forces(i)
         else:
             for i in range(n):
                 self.row(i, t, dt, hist_dt)
@@ -761,7 +845,7 @@ class Engine:
         """Particle i's list row and walls, unless it sleeps with the gather (then it keeps the
         force it fell asleep with); the half lists visit a sleeper's row for its awake partners."""
         if ti.static(self.sleep and not self.half):
-            if self.asleep[i] != 1:
+            if self.asleep[i] == 0:  # asleep when the pass began: its row waits (2: woken since)
                 self.particle_forces(i, t, dt, hist_dt)
         else:
             self.particle_forces(i, t, dt, hist_dt)
@@ -771,21 +855,6 @@ class Engine:
         The two paths give the same bits, so this is a speed decision only (see
         :class:`PathChooser`)."""
         return self.path.serial
-
-    @ti.func
-    def rows_in_order(self, n, t, dt, hist_dt):
-        """Every row on this thread. The coloured list goes colour by colour, slab by slab, as the
-        parallel loop does, so each particle's force sums in the same order: a run gives the same
-        bits on one thread as on many."""
-        if ti.static(self.colored):
-            for colour in ti.static(range(3)):
-                for q in range(ti.static(self.nl.slabs_of_colour(colour))):
-                    s = colour + 3 * q
-                    for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
-                        self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
-        else:
-            for i in range(n):
-                self.row(i, t, dt, hist_dt)
 
     def forces(self, n: int, t: float, dt: float, hist_dt: float):
         """Evaluate forces and torques at time t (see :meth:`compute_forces`), serially where
@@ -809,12 +878,43 @@ class Engine:
                 self.mr[i, k] = mr
 
     @ti.func
-    def scatter(self, fld: ti.template(), j, value):
-        """fld[j] += value in the half-list modes: atomic, or a plain update when slabs are coloured."""
+    def push(self, fld: ti.template(), part: ti.template(), j, side, value):
+        """fld[j] += value in the half-list modes. "half": an atomic add. Coloured list: into the
+        partial sum part[j, side], ``side`` (:meth:`NeighborList.side`) saying where the running
+        row's slab lies from j: 0 its own slab, 1 the one before, 2 the one after. Only one slab
+        writes each partial sum of a particle, so slabs may run together without atomics."""
         if ti.static(self.colored):
-            fld[j] = fld[j] + value  # no other running task owns j (slab colouring)
+            part[j, side] = part[j, side] + value
         else:
             fld[j] += value  # atomic add
+
+    @ti.func
+    def side_of(self, j, s_i):
+        """:meth:`NeighborList.side` of the running row's slab s_i seen from partner j (0 without slabs)."""
+        side = 0
+        if ti.static(self.colored):
+            side = self.nl.side(self.nl.slab_of[j], s_i)
+        return side
+
+    @ti.func
+    def push_force(self, j, side, f):
+        self.push(self.f, self._parts[0], j, side, f)
+
+    @ti.func
+    def push_torque(self, j, side, tq):
+        self.push(self.t, self._parts[1], j, side, tq)
+
+    @ti.func
+    def finish_forces(self, i):
+        """Coloured list: f = (f_before + f_own) + f_after (and t likewise), the partial sums set
+        back to 0: the same order on any number of threads."""
+        if ti.static(self.colored):
+            zero3 = ti.Vector.zero(self.real, 3)
+            self.f[i] = (self.f_s[i, 1] + self.f_s[i, 0]) + self.f_s[i, 2]
+            self.t[i] = (self.t_s[i, 1] + self.t_s[i, 0]) + self.t_s[i, 2]
+            for k in ti.static(range(3)):
+                self.f_s[i, k] = zero3
+                self.t_s[i, k] = zero3
 
     @ti.func
     def particle_forces(self, i, t, dt, hist_dt):
@@ -835,11 +935,14 @@ class Engine:
             roll_i = ROLL_INERTIA * m_i * ri * ri  # rolling inertia about the contact point
         i_asleep = False
         if ti.static(self.sleep and self.half):
-            i_asleep = self.asleep[i] == 1
+            i_asleep = self.asleep[i] != 0  # asleep when the pass began (2: woken since)
+        s_i = 0
+        if ti.static(self.colored):
+            s_i = self.nl.slab_of[i]
         for k in range(self.nl.count[i]):
             j = self.nl.nb[i, k]
             if ti.static(self.sleep and self.half):
-                if i_asleep and self.asleep[j] == 1:
+                if i_asleep and self.asleep[j] != 0:
                     continue  # two sleepers: the pair (and its one history row) stays frozen
             d = ti.cast(self.nl.min_image(self.x[j] - xi_pos), self.real)
             rj = self.radius[j]
@@ -857,7 +960,7 @@ class Engine:
                     fv = (f_coh / dist) * d  # eq. 11, attractive along n
                     force += fv
                     if ti.static(self.half):
-                        self.scatter(self.f, j, -fv)
+                        self.push_force(j, self.side_of(j, s_i), -fv)
             if dist2 < rs * rs and dist2 > 0.0:  # coincident centres: no normal, no force
                 dist = ti.sqrt(dist2)
                 nrm = (1.0 / dist) * d  # one division, not three
@@ -870,7 +973,7 @@ class Engine:
                 vc = (vi - self.v[j]) + (ri * wi + rj * self.w[j]).cross(nrm)
                 if ti.static(self.sleep):
                     if vc.norm() > 2.0 * self.v_sleep:  # a moving partner wakes a sleeper (next step)
-                        if self.asleep[j] == 1:
+                        if self.asleep[j] != 0:  # (a write of 2 only: the same result in any order)
                             self.asleep[j] = 2
                         if ti.static(self.half):  # the pair is in this row only: wake i as well
                             if i_asleep:
@@ -889,8 +992,9 @@ class Engine:
                 force += fc
                 torque += ri * tt + m_roll
                 if ti.static(self.half):
-                    self.scatter(self.f, j, -fc)
-                    self.scatter(self.t, j, rj * tt - m_roll)
+                    side = self.side_of(j, s_i)
+                    self.push_force(j, side, -fc)
+                    self.push_torque(j, side, rj * tt - m_roll)
                 self.store_history(i, k, h, mr, False)
             else:
                 self.store_history(i, k, zero3, zero3, False)
@@ -904,41 +1008,42 @@ class Engine:
                     fq = coulomb_force(qi * self.charge[j], dist, ri + self.radius[j]) * (d / dist)  # eq. 13
                     force += fq
                     if ti.static(self.half):
-                        self.scatter(self.f, j, -fq)
-        if not i_asleep:  # walls near a sleeper are at rest (a moving one wakes it in integrate)
-            for w in ti.static(range(self.n_walls)):
-                h, nw, vs, ws = wall_geometry(self.wall_kinds[w], self.w_origin[w], self.w_axis[w],
-                                              self.w_radius[w], self.w_vel[w], self.w_omega[w],
-                                              xi_pos, t)
-                delta = ri - ti.cast(h, self.real)
-                f_coh_w = ti.cast(0.0, self.real)
-                if ti.static(self.vdw):
-                    f_coh_w = vdw_force(self.pair["hamaker"][mi, self.w_mat[w]], ri, -delta, self.vdw_z0,
-                                        self.vdw_cutoff, self.vdw_scale)
-                    force += f_coh_w * ti.cast(nw, self.real)  # eq. 12
-                if ti.static(self.coulomb and self.wall_conducting[w]):
-                    if h < self.coulomb_cutoff:
-                        force += image_force(self.charge[i], ti.cast(h, self.real), ri) * ti.cast(nw, self.real)  # eq. 14
-                if delta > 0.0:
-                    nrm = ti.cast(nw, self.real)
-                    vc = (vi - ti.cast(vs, self.real)) + (ri * wi).cross(nrm)
-                    mr = zero3
-                    inertia_r = ti.cast(0.0, self.real)
-                    if ti.static(self.rolling == EPSD):
-                        mr = self.mr_w[i, w]
-                        inertia_r = roll_i
-                    fc, tt, m_roll, hist, mr = self.contact(mi, self.w_mat[w], nrm, delta, vc,
-                                                    (vpi - ti.cast(vs, self.real)).dot(nrm),
-                                                    wi - ti.cast(ws, self.real), ri, m_i, ri, inv_ii,
-                                                    inertia_r, self.xi_w[i, w], mr, dt, hist_dt, f_coh_w)
-                    force += fc
-                    torque += ri * tt + m_roll
-                    self.store_history(i, w, hist, mr, True)
-                else:
-                    self.store_history(i, w, zero3, zero3, True)
+                        self.push_force(j, self.side_of(j, s_i), -fq)
+        # walls for sleepers too: one woken in this pass (its state is read as at the pass start)
+        # then has its wall force in its first step
+        for w in ti.static(range(self.n_walls)):
+            h, nw, vs, ws = wall_geometry(self.wall_kinds[w], self.w_origin[w], self.w_axis[w],
+                                          self.w_radius[w], self.w_vel[w], self.w_omega[w],
+                                          xi_pos, t)
+            delta = ri - ti.cast(h, self.real)
+            f_coh_w = ti.cast(0.0, self.real)
+            if ti.static(self.vdw):
+                f_coh_w = vdw_force(self.pair["hamaker"][mi, self.w_mat[w]], ri, -delta, self.vdw_z0,
+                                    self.vdw_cutoff, self.vdw_scale)
+                force += f_coh_w * ti.cast(nw, self.real)  # eq. 12
+            if ti.static(self.coulomb and self.wall_conducting[w]):
+                if h < self.coulomb_cutoff:
+                    force += image_force(self.charge[i], ti.cast(h, self.real), ri) * ti.cast(nw, self.real)  # eq. 14
+            if delta > 0.0:
+                nrm = ti.cast(nw, self.real)
+                vc = (vi - ti.cast(vs, self.real)) + (ri * wi).cross(nrm)
+                mr = zero3
+                inertia_r = ti.cast(0.0, self.real)
+                if ti.static(self.rolling == EPSD):
+                    mr = self.mr_w[i, w]
+                    inertia_r = roll_i
+                fc, tt, m_roll, hist, mr = self.contact(mi, self.w_mat[w], nrm, delta, vc,
+                                                (vpi - ti.cast(vs, self.real)).dot(nrm),
+                                                wi - ti.cast(ws, self.real), ri, m_i, ri, inv_ii,
+                                                inertia_r, self.xi_w[i, w], mr, dt, hist_dt, f_coh_w)
+                force += fc
+                torque += ri * tt + m_roll
+                self.store_history(i, w, hist, mr, True)
+            else:
+                self.store_history(i, w, zero3, zero3, True)
         if ti.static(self.half):
-            self.scatter(self.f, i, force)
-            self.scatter(self.t, i, torque)
+            self.push_force(i, 0, force)
+            self.push_torque(i, 0, torque)
         else:
             self.f[i] = force
             self.t[i] = torque

@@ -62,16 +62,14 @@ class NeighborList:
         self.overflow_count = ti.field(ti.i32, shape=())
 
     def _init_slabs(self, cell_size):
-        """Slabs across the axis with the most cells, each at least one cell (the list range) thick,
-        so every partner of a particle in slab s is in slab s - 1, s or s + 1 (positions at the last
-        build). A periodic axis gets a multiple of 3 slabs, so the slabs of one colour (s mod 3)
-        never touch across the periodic seam either; fewer than 3 cells give one slab (serial)."""
+        """Slabs across the axis with the most cells, one cell (the list range) thick, so every
+        partner of a particle in slab s is in slab s - 1, s or s + 1 (positions at the last
+        build; across the seam of a periodic axis too)."""
         counts = [max(1, int(L // cell_size)) for L in self.L]
         best = (0, 1)
         for a, c in enumerate(counts):
-            m = (c // 3) * 3 if self.periodic[a] else c
-            if m >= 3 and m > best[1]:
-                best = (a, m)
+            if c > best[1]:
+                best = (a, c)
         self.slab_axis, self.n_slabs = best
         self.slab_w = self.L[self.slab_axis] / self.n_slabs
         self.slab_start = ti.field(ti.i32, shape=self.n_slabs + 1)
@@ -79,9 +77,18 @@ class NeighborList:
         self.slab_of = ti.field(ti.i32, shape=self.capacity)
         self.slab_ids = ti.field(ti.i32, shape=self.capacity)
 
-    def slabs_of_colour(self, colour: int) -> int:
-        """Number of slabs s < n_slabs with s % 3 == colour (a compile-time constant)."""
-        return len(range(colour, self.n_slabs, 3))
+    @ti.func
+    def side(self, s_j, s_i):
+        """Where slab s_i lies seen from slab s_j (a neighbour or s_j itself): 0 the same slab,
+        1 the slab before (lower index, across the periodic seam too), 2 the slab after. With
+        two slabs on a periodic axis each is before the other: 1."""
+        d = s_i - s_j
+        r = 0
+        if d != 0:
+            r = 2
+            if d == -1 or d == self.n_slabs - 1:
+                r = 1
+        return r
 
     @ti.kernel
     def sort_slabs(self, n: ti.i32, x_ref: ti.template()):

@@ -37,9 +37,10 @@ TEAM = 16  # _fail code: a CPU team barrier timed out (engine.TeamTimeout)
 DEFAULT_DT_FRACTION = 0.15
 #: "full": gather over a full list (each pair evaluated twice, no atomics, pair forces cancel bit
 #: for bit); "half": half list, both particles updated with float atomics (order-dependent sums on
-#: a GPU); "colored": half list without atomics, slabs of one colour run in parallel (deterministic);
-#: "auto" (the default): "colored" on a CPU (1.6x the gather on the spreading case, level with it on
-#: a dense 10k-50k bed: benchmarks/RESULTS.md), "full" on a GPU
+#: a GPU); "colored": half list without atomics, particles in slabs whose contributions to a
+#: neighbour slab go to separate partial sums (deterministic on any thread count); "auto" (the
+#: default): "colored" on a CPU (faster than the gather on every benchmark here:
+#: benchmarks/RESULTS.md), "full" on a GPU
 PAIR_LISTS = ("auto", "full", "half", "colored")
 DEFAULT_SKIN_FRACTION = 0.2   # skin = 0.2 r_max (0.1 d_max)
 COULOMB_CUTOFF_DIAMETERS = 3.0  # default Coulomb cutoff, in largest diameters (centre distance)

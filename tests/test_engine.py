@@ -25,7 +25,8 @@ def dense_cloud(powder, steel, precision, n=400, seed=1, rolling="constant_torqu
     return sim
 
 
-@pytest.mark.parametrize("precision,tol", [("f64", 1e-13), ("f32", 1e-5)])
+# f32: 400 steps, each velocity update rounded at 6e-8 relative: 400 x 6e-8 = 2.4e-5 (1.1e-5 measured)
+@pytest.mark.parametrize("precision,tol", [("f64", 1e-13), ("f32", 2.4e-5)])
 def test_momentum_conserved_in_dense_periodic_cloud(table1, precision, tol):
     powder, steel = table1
     sim = dense_cloud(powder, steel, precision)
