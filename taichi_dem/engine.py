@@ -216,9 +216,9 @@ class Engine:
         self.mass = ti.field(real, cap)
         self.inv_inertia = ti.field(real, cap)
         self.mat = ti.field(ti.i32, cap)
-        if colored:  # partial sums of f and t: [i, 0] from i's own slab, [i, 1] / [i, 2] from the
-            self.f_s = vec(real, (cap, 3))  # slab before / after it (see push)
-            self.t_s = vec(real, (cap, 3))
+        if colored:  # partial sums of f and t from the slab before i's ([i, 0]) and after it ([i, 1]);
+            self.f_s = vec(real, (cap, 2))  # f and t take what i's own slab adds (see push)
+            self.t_s = vec(real, (cap, 2))
         self._parts = (self.f_s, self.t_s) if colored else (self.f, self.t)  # what push writes
         if self.sleep:
             self.asleep = ti.field(ti.i32, cap)  # 0 awake, 1 asleep, 2 woken (history to reset)
@@ -332,7 +332,7 @@ class Engine:
                 self.asleep[i] = 0
                 self.calm[i] = 0
             if self.asleep[i] == 1:
-                if ti.static(self.half and not self.colored):
+                if ti.static(self.half):
                     self.f[i] = ti.Vector.zero(self.real, 3)
                     self.t[i] = ti.Vector.zero(self.real, 3)
                 moving = False
@@ -340,7 +340,7 @@ class Engine:
             a = self.f[i] / self.mass[i] + g
             v = self.v[i] + k * a
             w = self.w[i] + k * self.inv_inertia[i] * self.t[i]
-            if ti.static(self.half and not self.colored):  # atomics accumulate into f: start from 0
+            if ti.static(self.half):  # the force pass accumulates into f: start from zero
                 self.f[i] = ti.Vector.zero(self.real, 3)
                 self.t[i] = ti.Vector.zero(self.real, 3)
             if ti.static(self.sleep):
@@ -456,8 +456,8 @@ class Engine:
         a range of rows otherwise), so their data stay in its core's cache; each phase ends in
         a spin barrier (coloured list: its slabs in order, each finished slab drifted at once;
         then the two slabs at its ends; others: integrate, forces). Every worker reads the
-        same combined rebuild/failure bits after the integrate barrier, so all stop at the same
-        step. ``zero`` must be 0 (a value the compiler cannot see, so the spin's atomic read is
+        same combined rebuild/failure bits after the barrier that ends a step's drift, so all stop
+        at the same step. ``zero`` must be 0 (a value the compiler cannot see, so the spin's atomic read is
         not folded away). Returns as run_serial does, or TEAM_FAILED if a barrier timed out."""
         self.team_bar[None] = 0
         self.team_fail[None] = 0
@@ -879,12 +879,15 @@ class Engine:
 
     @ti.func
     def push(self, fld: ti.template(), part: ti.template(), j, side, value):
-        """fld[j] += value in the half-list modes. "half": an atomic add. Coloured list: into the
-        partial sum part[j, side], ``side`` (:meth:`NeighborList.side`) saying where the running
-        row's slab lies from j: 0 its own slab, 1 the one before, 2 the one after. Only one slab
-        writes each partial sum of a particle, so slabs may run together without atomics."""
+        """fld[j] += value in the half-list modes. "half": an atomic add. Coloured list: ``side``
+        (:meth:`NeighborList.side`) says where the running row's slab lies from j: 0 its own slab
+        (into fld[j]), 1 the one before (part[j, 0]), 2 the one after (part[j, 1]). Only one slab
+        writes each of these sums of a particle, so slabs may run together without atomics."""
         if ti.static(self.colored):
-            part[j, side] = part[j, side] + value
+            if side == 0:
+                fld[j] = fld[j] + value
+            else:
+                part[j, side - 1] = part[j, side - 1] + value
         else:
             fld[j] += value  # atomic add
 
@@ -910,9 +913,9 @@ class Engine:
         back to 0: the same order on any number of threads."""
         if ti.static(self.colored):
             zero3 = ti.Vector.zero(self.real, 3)
-            self.f[i] = (self.f_s[i, 1] + self.f_s[i, 0]) + self.f_s[i, 2]
-            self.t[i] = (self.t_s[i, 1] + self.t_s[i, 0]) + self.t_s[i, 2]
-            for k in ti.static(range(3)):
+            self.f[i] = (self.f_s[i, 0] + self.f[i]) + self.f_s[i, 1]
+            self.t[i] = (self.t_s[i, 0] + self.t[i]) + self.t_s[i, 1]
+            for k in ti.static(range(2)):
                 self.f_s[i, k] = zero3
                 self.t_s[i, k] = zero3
 
