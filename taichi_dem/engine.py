@@ -32,7 +32,9 @@ Pair lists (``Simulation(pair_list=...)``):
   slabs may run at once, in any order, and the sums are the same bits on any number of threads;
   meant for CPUs (a GPU wants more parallelism than slabs give). The default on a CPU. (The
   name is from its first version, which ran the slabs in three colours, one colour pass after
-  another: three passes over the data per step, 45 % slower on the 200k bed on one thread.)
+  another: three passes over the data per step. On one thread that took 133-170 ns per
+  particle-step on the 200k bed against 116 ns now; on the 1M bed, whose slabs outgrow a core's
+  L2, the three passes were faster: benchmarks/RESULTS.md, session 5.)
 
 CPU paths: a parallel loop costs ~0.1 ms to start (the thread pool's workers are woken). So on a
 CPU the parallel path is a *team* (:meth:`Engine.run_team`): one launch runs up to MAX_FUSED
@@ -421,10 +423,8 @@ class Engine:
                     hr = ti.cast(hist, self.real)
                     if ti.static(self.colored):
                         fuse = s + 1 < steps + first
-                        c1, d1 = self.slab_pass(0, self.nl.n_slabs, t, dtr, hr, fuse, dt)
-                        c2, d2e = self.edge_slabs(0, self.nl.n_slabs, t, fuse, dt)
-                        c_f = c1 | c2
-                        d2_f = ti.max(d1, d2e)
+                        c_f, d2_f = self.slab_pass(0, self.nl.n_slabs, t, dtr, hr, fuse, dt)
+                        c_f, d2_f = self.edge_slabs(0, self.nl.n_slabs, t, fuse, dt, c_f, d2_f)
                         drifted = fuse
                     else:
                         for i in range(n):
@@ -512,12 +512,11 @@ class Engine:
         return self.team_barrier(phase, zero)
 
     @ti.func
-    def settle_slab(self, q, fuse, dt_drift, t):
+    def settle_slab(self, q, fuse, dt_drift, t, code, max_d2):
         """Slab q's forces are complete: add up each particle's three partial sums
         (:meth:`finish_forces`) and, with ``fuse``, kick and drift it (:meth:`advance`, time step
-        dt_drift, from t). Returns (NAN/LEFT bits, max squared displacement) of the drifts."""
-        code = 0
-        max_d2 = 0.0
+        dt_drift, from t). Returns (code, max_d2) with the drifts' NAN/LEFT bits and largest
+        squared displacement taken in."""
         for p in range(self.nl.slab_start[q], self.nl.slab_start[q + 1]):
             i = self.nl.slab_ids[p]
             self.finish_forces(i)
@@ -539,22 +538,17 @@ class Engine:
             for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
                 self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
             if s - 1 > lo:
-                c, d2 = self.settle_slab(s - 1, fuse, dt_drift, t)
-                code |= c
-                max_d2 = ti.max(max_d2, d2)
+                code, max_d2 = self.settle_slab(s - 1, fuse, dt_drift, t, code, max_d2)
         return code, max_d2
 
     @ti.func
-    def edge_slabs(self, lo, hi, t, fuse, dt_drift):
-        """Settle the end slabs lo and hi - 1 of a share, after every worker's :meth:`slab_pass`."""
-        code = 0
-        max_d2 = 0.0
+    def edge_slabs(self, lo, hi, t, fuse, dt_drift, code, max_d2):
+        """Settle the end slabs lo and hi - 1 of a share, after every worker's :meth:`slab_pass`;
+        returns (code, max_d2) as :meth:`settle_slab` does."""
         if hi > lo:
-            code, max_d2 = self.settle_slab(lo, fuse, dt_drift, t)
+            code, max_d2 = self.settle_slab(lo, fuse, dt_drift, t, code, max_d2)
         if hi - 1 > lo:
-            c, d2 = self.settle_slab(hi - 1, fuse, dt_drift, t)
-            code |= c
-            max_d2 = ti.max(max_d2, d2)
+            code, max_d2 = self.settle_slab(hi - 1, fuse, dt_drift, t, code, max_d2)
         return code, max_d2
 
     @ti.func
@@ -602,12 +596,12 @@ class Engine:
                     hr = ti.cast(hist, self.real)
                     if ti.static(self.colored):
                         fuse = s + 1 < steps + first
-                        c1, d1 = self.slab_pass(lo, hi, t, dtr, hr, fuse, dt)
+                        c_w, d2_w = self.slab_pass(lo, hi, t, dtr, hr, fuse, dt)
                         phase = self.team_barrier(phase, zero)
                         if phase >= 0:
-                            c2, d2e = self.edge_slabs(lo, hi, t, fuse, dt)
-                            self.team_code[w] = c1 | c2
-                            self.team_d2[w] = ti.max(d1, d2e)
+                            c_w, d2_w = self.edge_slabs(lo, hi, t, fuse, dt, c_w, d2_w)
+                            self.team_code[w] = c_w
+                            self.team_d2[w] = d2_w
                             phase = self.team_barrier(phase, zero)
                         drifted = fuse
                     else:
