@@ -298,6 +298,42 @@ def test_colored_half_list_agrees_with_gather(table1, rolling):
     np.testing.assert_array_equal(b.state()["position"], c.state()["position"])
 
 
+@pytest.mark.parametrize("cells", [2.5, 3.5])
+def test_colored_list_on_two_or_three_periodic_slabs(table1, cells):
+    """With 2 (or 3) slabs across a periodic axis each slab is its neighbour's neighbour on both
+    sides; the partial sums must still cancel every pair force and give the same bits on the
+    one-thread path as on the parallel kernels (all slabs at once)."""
+    import taichi as ti
+
+    if ti.lang.impl.current_cfg().cpu_max_num_threads == 1:
+        pytest.skip("one Taichi thread: every run is serial")
+    powder, steel = table1
+    r_max = 1.2 * R
+    L = cells * (2 * r_max + 0.2 * r_max)  # cells x the search range (2 r_max + skin)
+    n = int(0.5 * L**3 / (4 / 3 * np.pi * R**3))
+
+    def run(pair_list, cpu_serial=None, team=True):
+        rng = np.random.default_rng(3)
+        sim = td.Simulation(domain=td.Box(lo=(0, 0, 0), hi=(L, L, L), periodic=(True, True, True)),
+                            model=model_for(powder, steel, rolling="epsd"), gravity=(0, 0, 0),
+                            backup_interval=0, pair_list=pair_list, cpu_serial=cpu_serial, cpu_team=team)
+        sim.add_particles(position=rng.uniform(0, L, (n, 3)), radius=rng.uniform(0.8, 1.2, n) * R,
+                          material=powder, velocity=rng.normal(0, 0.05, (n, 3)),
+                          angular_velocity=rng.normal(0, 500, (n, 3)))
+        sim.run(steps=200)
+        return sim
+
+    a, b, c = run("colored", cpu_serial=True), run("colored", cpu_serial=False, team=False), run("full")
+    assert a._engine.nl.n_slabs == int(cells) and a.contacts() > 10
+    assert not b._engine.serial() and not b._engine.team
+    sa, sb, sc = a.state(), b.state(), c.state()
+    for k in ("position", "velocity", "force", "torque"):
+        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
+    scale = np.abs(sc["force"]).max()
+    assert np.abs(sa["force"] - sc["force"]).max() < 1e-6 * scale  # the gather, to round-off growth
+    assert abs(sa["force"].sum(axis=0)).max() < 1e-12 * scale * n  # pair forces cancel
+
+
 @pytest.mark.parametrize("pair_list", ["full", "colored"])
 def test_serial_fused_steps_equal_the_parallel_kernels_bit_for_bit(table1, pair_list):
     """Engine.run_serial runs many steps per launch on one thread; the coloured rows go in the
