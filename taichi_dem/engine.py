@@ -513,11 +513,17 @@ class Engine:
 
     @ti.func
     def settle_slab(self, q, fuse, dt_drift, t, code, max_d2):
-        """Slab q's forces are complete: add up each particle's three partial sums
-        (:meth:`finish_forces`) and, with ``fuse``, kick and drift it (:meth:`advance`, time step
-        dt_drift, from t). Returns (code, max_d2) with the drifts' NAN/LEFT bits and largest
-        squared displacement taken in."""
-        for p in range(self.nl.slab_start[q], self.nl.slab_start[q + 1]):
+        """Slab q's forces are complete: :meth:`settle_places` over the whole slab."""
+        return self.settle_places(self.nl.slab_start[q], self.nl.slab_start[q + 1], fuse, dt_drift,
+                                  t, code, max_d2)
+
+    @ti.func
+    def settle_places(self, p_lo, p_hi, fuse, dt_drift, t, code, max_d2):
+        """The particles at places [p_lo, p_hi) of the slab order have their forces complete: add
+        up each one's partial sums (:meth:`finish_forces`) and, with ``fuse``, kick and drift it
+        (:meth:`advance`, time step dt_drift, from t). Returns (code, max_d2) with the drifts'
+        NAN/LEFT bits and largest squared displacement taken in."""
+        for p in range(p_lo, p_hi):
             i = self.nl.slab_ids[p]
             self.finish_forces(i)
             if fuse:
@@ -528,17 +534,33 @@ class Engine:
 
     @ti.func
     def slab_pass(self, lo, hi, t, dt, hist_dt, fuse, dt_drift):
-        """The rows of slabs [lo, hi) in order. A slab's forces are complete once it and its two
-        neighbours have run, so after slab s the slab s - 1 is settled (:meth:`settle_slab`)
-        while its data are still in this core's cache; the two end slabs lo and hi - 1 wait for
-        the neighbouring workers (:meth:`edge_slabs`). One pass over the data per step."""
+        """The rows of slabs [lo, hi), strip by strip (tiles, see :class:`NeighborList`): for
+        each strip b the tiles (lo, b) ... (hi - 1, b) in order, so a few tiles' data are in this
+        core's cache at a time; each slab's rows still run in the slab's order, so the sums are
+        the same bits as slab by slab. A particle's forces are complete once every row that
+        reads it has run: after tile (s, b) that is so for the body of tile (s - 1, b) and the
+        last layer of tile (s - 1, b - 1) (:meth:`NeighborList.tile_body`), which are settled
+        (:meth:`settle_places`) while their data are still in the cache; with a periodic strip
+        axis the first layers of strip 0 wait for the last strip. The two end slabs lo and
+        hi - 1 wait for the neighbouring workers (:meth:`edge_slabs`). One pass over the data
+        per step."""
         code = 0
         max_d2 = 0.0
-        for s in range(lo, hi):
-            for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
-                self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
-            if s - 1 > lo:
-                code, max_d2 = self.settle_slab(s - 1, fuse, dt_drift, t, code, max_d2)
+        for b in range(ti.static(self.nl.n_strips)):
+            for s in range(lo, hi):
+                t_lo, t_hi = self.nl.tile(s, b)
+                for p in range(t_lo, t_hi):
+                    self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
+                if s - 1 > lo:
+                    b_lo, b_hi = self.nl.tile_body(s - 1, b)
+                    code, max_d2 = self.settle_places(b_lo, b_hi, fuse, dt_drift, t, code, max_d2)
+                    if b > 0:
+                        l_lo, l_hi = self.nl.tile_part(s - 1, b - 1, 2)
+                        code, max_d2 = self.settle_places(l_lo, l_hi, fuse, dt_drift, t, code, max_d2)
+        if ti.static(self.nl.strip_periodic):
+            for s in range(lo + 1, hi - 1):
+                f_lo, f_hi = self.nl.tile_part(s, 0, 0)
+                code, max_d2 = self.settle_places(f_lo, f_hi, fuse, dt_drift, t, code, max_d2)
         return code, max_d2
 
     @ti.func

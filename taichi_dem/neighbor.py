@@ -18,6 +18,7 @@
 import taichi as ti
 
 OVERFLOW = 8  # error bit returned by build()
+STRIP_CELLS = 24  # least cells along the strip axis per tile of a slab (read when a list is made)
 
 
 @ti.data_oriented
@@ -64,7 +65,16 @@ class NeighborList:
     def _init_slabs(self, cell_size):
         """Slabs across the axis with the most cells, one cell (the list range) thick, so every
         partner of a particle in slab s is in slab s - 1, s or s + 1 (positions at the last
-        build; across the seam of a periodic axis too)."""
+        build; across the seam of a periodic axis too).
+
+        Tiles: a long slab is cut along the larger of the other two axes (the strip axis) into
+        ``n_strips`` strips of at least STRIP_CELLS cells, so that a force pass can walk strip by
+        strip across the slabs with a few tiles' data in a core's cache (see
+        ``Engine.slab_pass``). Inside a slab the particles go strip by strip, and inside a strip
+        its first cell layer (along the strip axis), the layers between and its last layer, each
+        in cell order: ``sub_start[(s n_strips + b) 3 + r]`` is where part r (0 first layer, 1
+        middle, 2 last layer) of tile (s, b) begins. Only the end layers touch the next strips.
+        With one strip every particle is in the middle part (the slab in plain cell order)."""
         counts = [max(1, int(L // cell_size)) for L in self.L]
         best = (0, 1)
         for a, c in enumerate(counts):
@@ -72,10 +82,66 @@ class NeighborList:
                 best = (a, c)
         self.slab_axis, self.n_slabs = best
         self.slab_w = self.L[self.slab_axis] / self.n_slabs
+        others = [a for a in range(3) if a != self.slab_axis]
+        self.strip_axis = max(others, key=lambda a: (self.nc[a], -a))
+        self.strip_cells_total = self.nc[self.strip_axis]
+        self.n_strips = max(1, self.strip_cells_total // max(3, int(STRIP_CELLS)))
+        self.strip_periodic = self.periodic[self.strip_axis] and self.n_strips > 1
+        self.n_keys = self.n_slabs * self.n_strips * 3
         self.slab_start = ti.field(ti.i32, shape=self.n_slabs + 1)
-        self.slab_fill = ti.field(ti.i32, shape=self.n_slabs)
+        self.sub_start = ti.field(ti.i32, shape=self.n_keys + 1)
+        self.sub_fill = ti.field(ti.i32, shape=self.n_keys)
         self.slab_of = ti.field(ti.i32, shape=self.capacity)
+        self.key_of = ti.field(ti.i32, shape=self.capacity)
         self.slab_ids = ti.field(ti.i32, shape=self.capacity)
+
+    @ti.func
+    def slab_key(self, x):
+        """(slab, tile part key) of a position (see :meth:`_init_slabs`)."""
+        c = self.cell_coords(x)
+        s = c[ti.static(self.slab_axis)]
+        q = s * 3 + 1
+        if ti.static(self.n_strips > 1):
+            nb = ti.static(self.strip_cells_total)
+            ns = ti.static(self.n_strips)
+            cb = c[ti.static(self.strip_axis)]
+            b = (cb * ns) // nb
+            first = (b * nb + ns - 1) // ns  # first cell of strip b: ceil(b nb / ns)
+            last = ((b + 1) * nb + ns - 1) // ns - 1
+            r = 1
+            if cb == first:
+                r = 0
+            elif cb == last:
+                r = 2
+            q = (s * ns + b) * 3 + r
+        return s, q
+
+    @ti.func
+    def tile(self, s, b):
+        """Places [lo, hi) in ``slab_ids`` of tile (s, b)."""
+        t = s * ti.static(self.n_strips) + b
+        return self.sub_start[3 * t], self.sub_start[3 * t + 3]
+
+    @ti.func
+    def tile_body(self, s, b):
+        """The part of tile (s, b) that no row of another strip touches, except strip b - 1's
+        (which runs first): without its last layer unless b is the last strip, and without its
+        first layer in strip 0 of a periodic strip axis (the last strip touches it)."""
+        t = s * ti.static(self.n_strips) + b
+        lo = self.sub_start[3 * t]
+        hi = self.sub_start[3 * t + 3]
+        if ti.static(self.strip_periodic):
+            if b == 0:
+                lo = self.sub_start[3 * t + 1]
+        if b < ti.static(self.n_strips - 1):
+            hi = self.sub_start[3 * t + 2]
+        return lo, hi
+
+    @ti.func
+    def tile_part(self, s, b, r):
+        """Places of part r of tile (s, b)."""
+        q = (s * ti.static(self.n_strips) + b) * 3 + r
+        return self.sub_start[q], self.sub_start[q + 1]
 
     @ti.func
     def side(self, s_j, s_i):
@@ -92,26 +158,29 @@ class NeighborList:
 
     @ti.kernel
     def sort_slabs(self, n: ti.i32, x_ref: ti.template()):
-        """Counting sort of the particles by slab of their build-time position ``x_ref``
-        (serial scan and stable scatter: particle order inside a slab, deterministic)."""
-        a = ti.static(self.slab_axis)
-        for s in range(self.n_slabs):
-            self.slab_fill[s] = 0
+        """Counting sort of the particles by slab and tile part (:meth:`_init_slabs`) of their
+        build-time position ``x_ref`` (serial scan and stable scatter: particle order inside a
+        part, deterministic)."""
+        for q in range(self.n_keys):
+            self.sub_fill[q] = 0
         for i in range(n):
-            s = ti.min(ti.max(int(ti.floor((x_ref[i][a] - self.lo[a]) / self.slab_w)), 0), self.n_slabs - 1)
+            s, q = self.slab_key(x_ref[i])
             self.slab_of[i] = s
-            ti.atomic_add(self.slab_fill[s], 1)
+            self.key_of[i] = q
+            ti.atomic_add(self.sub_fill[q], 1)
         ti.loop_config(serialize=True)
-        for s in range(self.n_slabs):
-            if s == 0:
-                self.slab_start[0] = 0
-            self.slab_start[s + 1] = self.slab_start[s] + self.slab_fill[s]
-            self.slab_fill[s] = 0
+        for q in range(self.n_keys):
+            if q == 0:
+                self.sub_start[0] = 0
+            self.sub_start[q + 1] = self.sub_start[q] + self.sub_fill[q]
+            self.sub_fill[q] = 0
+        for s in range(self.n_slabs + 1):
+            self.slab_start[s] = self.sub_start[s * ti.static(3 * self.n_strips)]
         ti.loop_config(serialize=True)
         for i in range(n):
-            s = self.slab_of[i]
-            self.slab_ids[self.slab_start[s] + self.slab_fill[s]] = i
-            self.slab_fill[s] += 1
+            q = self.key_of[i]
+            self.slab_ids[self.sub_start[q] + self.sub_fill[q]] = i
+            self.sub_fill[q] += 1
 
     @ti.kernel
     def cell_major(self, n: ti.i32, perm: ti.template()):
@@ -121,16 +190,17 @@ class NeighborList:
 
     @ti.kernel
     def slab_major(self, n: ti.i32, perm: ti.template()):
-        """perm[p] = the particle at place p when slab by slab and, inside a slab, in cell order
-        (a stable counting sort of the last build's cell order by :meth:`sort_slabs`'s slabs)."""
-        for s in range(self.n_slabs):
-            self.slab_fill[s] = 0
+        """perm[p] = the particle at place p when slab by slab, tile part by tile part and, inside
+        a part, in cell order (a stable counting sort of the last build's cell order by
+        :meth:`sort_slabs`'s keys)."""
+        for q in range(self.n_keys):
+            self.sub_fill[q] = 0
         ti.loop_config(serialize=True)
-        for q in range(n):
-            i = self.sorted_ids[q]
-            s = self.slab_of[i]
-            perm[self.slab_start[s] + self.slab_fill[s]] = i
-            self.slab_fill[s] += 1
+        for p in range(n):
+            i = self.sorted_ids[p]
+            q = self.key_of[i]
+            perm[self.sub_start[q] + self.sub_fill[q]] = i
+            self.sub_fill[q] += 1
 
     def bytes_per_particle(self) -> float:
         return (4 * (2 + 2 * self.K + 2)) + 8.0 * self.n_cells / max(self.capacity, 1)

@@ -334,6 +334,59 @@ def test_colored_list_on_two_or_three_periodic_slabs(table1, cells):
     assert abs(sa["force"].sum(axis=0)).max() < 1e-12 * scale * n  # pair forces cancel
 
 
+@pytest.mark.parametrize("strip_periodic", [True, False])
+def test_colored_list_walks_slabs_strip_by_strip(table1, monkeypatch, strip_periodic):
+    """Slabs cut into tiles along a second axis (NeighborList.n_strips > 1): the pass walks
+    strip by strip and settles each tile's body and end layers as soon as every row reading
+    them has run. The one-thread path, the CPU team and the all-slabs-at-once kernels must give
+    the same bits, the forces must match the gather, and the pair forces cancel (without walls). Fails when a
+    layer is drifted before a row of the next strip (or, periodic, of the last strip) reads it."""
+    import taichi as ti
+    from taichi_dem import neighbor
+
+    if ti.lang.impl.current_cfg().cpu_max_num_threads == 1:
+        pytest.skip("one Taichi thread: every run is serial")
+    monkeypatch.setattr(neighbor, "STRIP_CELLS", 3)
+    powder, steel = table1
+    r_max = 1.2 * R
+    h = 2 * r_max + 0.2 * r_max  # the search range (2 r_max + skin)
+    L = np.array([10.5, 9.5, 2.5]) * h  # 10 slabs along x, 3 strips of 3 cells along y
+    n = int(0.5 * L.prod() / (4 / 3 * np.pi * R**3))
+    periodic = (True, strip_periodic, True)
+
+    def run(pair_list, cpu_serial=None, team=True):
+        rng = np.random.default_rng(5)
+        pos = rng.uniform(0, 1, (n, 3)) * L
+        if not strip_periodic:
+            pos[:, 1] = rng.uniform(R, L[1] - R, n)
+        sim = td.Simulation(domain=td.Box(lo=(0, 0, 0), hi=tuple(L), periodic=periodic),
+                            model=model_for(powder, steel, rolling="epsd"), gravity=(0, 0, 0),
+                            backup_interval=0, pair_list=pair_list, cpu_serial=cpu_serial, cpu_team=team)
+        if not strip_periodic:  # walls close the strip axis (and touch the end strips' rows)
+            sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 1, 0), material=steel))
+            sim.add_wall(td.Plane(point=(0, L[1], 0), normal=(0, -1, 0), material=steel))
+        sim.add_particles(position=pos, radius=rng.uniform(0.8, 1.2, n) * R, material=powder,
+                          velocity=rng.normal(0, 0.05, (n, 3)), angular_velocity=rng.normal(0, 500, (n, 3)))
+        sim.run(steps=200)
+        return sim
+
+    a = run("colored", cpu_serial=True)
+    b = run("colored", cpu_serial=False, team=False)
+    c = run("colored", cpu_serial=False, team=True)
+    d = run("full")
+    nl = a._engine.nl
+    assert (nl.n_slabs, nl.n_strips, nl.strip_axis, nl.strip_periodic) == (10, 3, 1, strip_periodic)
+    assert a.contacts() > 50 and c._engine.team and not c._engine.serial()
+    sa, sb, sc, sd = a.state(), b.state(), c.state(), d.state()
+    for k in ("position", "velocity", "force", "torque"):
+        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
+        np.testing.assert_array_equal(sa[k], sc[k], err_msg=k)
+    scale = np.abs(sd["force"]).max()
+    assert np.abs(sa["force"] - sd["force"]).max() < 1e-6 * scale  # the gather, to round-off growth
+    if strip_periodic:  # no walls: the pair forces cancel
+        assert abs(sa["force"].sum(axis=0)).max() < 1e-12 * scale * n
+
+
 @pytest.mark.parametrize("pair_list", ["full", "colored"])
 def test_serial_fused_steps_equal_the_parallel_kernels_bit_for_bit(table1, pair_list):
     """Engine.run_serial runs many steps per launch on one thread; the coloured rows go in the
