@@ -6,7 +6,10 @@ per-material-pair table, precomputed on the host by :meth:`ContactModel.pair_tab
 Precision: positions are always float64 (a 20 mm coordinate in float32 has a ~1 nm step while
 overlaps are 5–200 nm); ``real`` (float32 or float64, the ``precision`` option) is used for
 velocities, forces, torques, radii, masses and contact history. Relative positions are formed
-in float64 and then cast, so float32 loses nothing on position resolution.
+in float64 and then cast, so float32 loses nothing on position resolution. Constants in the
+force arithmetic are written ``typed(c, x)`` (:func:`taichi_dem.forces.typed`), so a float32
+contact is computed in float32 under ``ti.init(default_fp=ti.f64)`` too (a bare literal has
+default_fp's type and promoted it: f32 ran 15-18 % slower than f64 before).
 
 Integration: velocity Verlet in its kick-drift (leapfrog) form. After a force evaluation at t
 the velocity is kicked by a full dt (a half dt on the very first step) and the position
@@ -58,6 +61,7 @@ import numpy as np
 import taichi as ti
 
 from .contact import CONSTANT_TORQUE, EPSD
+from .forces import typed
 from .forces.cohesion import coulomb_force, image_force, vdw_force
 from .forces.hertz_mindlin import mindlin_tangential, normal_force
 from .forces.rolling import constant_torque, epsd_torque, rolling_part
@@ -951,7 +955,7 @@ class Engine:
         zero3 = ti.Vector.zero(self.real, 3)
         roll_i = ti.cast(0.0, self.real)
         if ti.static(self.rolling == EPSD):
-            roll_i = ROLL_INERTIA * m_i * ri * ri  # rolling inertia about the contact point
+            roll_i = typed(ROLL_INERTIA, m_i) * m_i * ri * ri  # rolling inertia about the contact point
         i_asleep = False
         if ti.static(self.sleep and self.half):
             i_asleep = self.asleep[i] != 0  # asleep when the pass began (2: woken since)
@@ -969,7 +973,7 @@ class Engine:
             dist2 = d.norm_sqr()
             reach = rs
             if ti.static(self.vdw):
-                reach = rs + self.vdw_cutoff
+                reach = rs + typed(self.vdw_cutoff, rs)
             f_coh = ti.cast(0.0, self.real)
             if ti.static(self.vdw):
                 if dist2 < reach * reach and dist2 > 0.0:
@@ -980,13 +984,13 @@ class Engine:
                     force += fv
                     if ti.static(self.half):
                         self.push_force(j, self.side_of(j, s_i), -fv)
-            if dist2 < rs * rs and dist2 > 0.0:  # coincident centres: no normal, no force
+            if dist2 < rs * rs and dist2 > typed(0.0, dist2):  # coincident centres: no normal, no force
                 dist = ti.sqrt(dist2)
-                nrm = (1.0 / dist) * d  # one division, not three
+                nrm = (typed(1.0, dist) / dist) * d  # one division, not three
                 m_j = self.mass[j]
                 inv_ij = self.inv_inertia[j]
                 # R* = r_i r_j / (r_i + r_j), m* = m_i m_j / (m_i + m_j) with one shared division
-                q = 1.0 / (rs * (m_i + m_j))
+                q = typed(1.0, rs) / (rs * (m_i + m_j))
                 r_eff = ri * rj * (m_i + m_j) * q
                 m_eff = m_i * m_j * rs * q
                 vc = (vi - self.v[j]) + (ri * wi + rj * self.w[j]).cross(nrm)
@@ -1001,7 +1005,7 @@ class Engine:
                 inertia_r = ti.cast(0.0, self.real)
                 if ti.static(self.rolling == EPSD):
                     mr = self.mr[i, k]
-                    roll_j = ROLL_INERTIA * m_j * rj * rj
+                    roll_j = typed(ROLL_INERTIA, m_j) * m_j * rj * rj
                     inertia_r = roll_i * roll_j / (roll_i + roll_j)
                 fc, tt, m_roll, h, mr = self.contact(mi, self.mat[j], nrm, rs - dist, vc,
                                              (vpi - self.vp[j]).dot(nrm), wi - self.w[j],

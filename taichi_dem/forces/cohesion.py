@@ -15,25 +15,27 @@ Conventions: see :mod:`taichi_dem.forces`; every function returns a scalar magni
 """
 import taichi as ti
 
+from . import typed
+
 K_COULOMB = 8.9875517923e9  # 1/(4π ε0), N m² C⁻²
 
 
 @ti.func
 def vdw_force(hamaker, r_eff, gap, z0, cutoff, scale):
-    f = 0.0
-    if gap < cutoff:
-        z = ti.max(gap, z0)
-        f = scale * hamaker * r_eff / (6.0 * z * z)
+    f = typed(0.0, hamaker)
+    if gap < typed(cutoff, hamaker):
+        z = ti.max(gap, typed(z0, hamaker))
+        f = typed(scale, hamaker) * hamaker * r_eff / (typed(6.0, hamaker) * z * z)
     return f
 
 
 @ti.func
 def coulomb_force(qq, dist, r_sum):
     r = ti.max(dist, r_sum)
-    return -K_COULOMB * qq / (r * r)
+    return -typed(K_COULOMB, qq) * qq / (r * r)
 
 
 @ti.func
 def image_force(q, h, radius):
-    s = 2.0 * ti.max(h, radius)
-    return K_COULOMB * q * q / (s * s)
+    s = typed(2.0, q) * ti.max(h, radius)
+    return typed(K_COULOMB, q) * q * q / (s * s)

@@ -18,6 +18,8 @@ square root per contact.
 """
 import taichi as ti
 
+from . import typed
+
 
 @ti.func
 def normal_force(e_star, r_eff, m_eff, damp, delta, vn, clamp: ti.template()):
@@ -25,12 +27,12 @@ def normal_force(e_star, r_eff, m_eff, damp, delta, vn, clamp: ti.template()):
     closing, so damping adds to the repulsion while loading. Returns (F_n, F_n,el, S_n, c_n),
     with c_n = -2 sqrt(5/6) β sqrt(S_n m*) the damping coefficient (N s/m)."""
     root = ti.sqrt(r_eff * delta)
-    f_el = 4.0 / 3.0 * e_star * root * delta  # eq. 4
-    s_n = 2.0 * e_star * root  # eq. 10
+    f_el = typed(4.0 / 3.0, e_star) * e_star * root * delta  # eq. 4
+    s_n = typed(2.0, e_star) * e_star * root  # eq. 10
     c_n = damp * ti.sqrt(s_n * m_eff)  # eq. 5
     f_n = f_el + c_n * vn
     if ti.static(clamp):
-        f_n = ti.max(f_n, 0.0)  # no tensile contact force from damping
+        f_n = ti.max(f_n, typed(0.0, f_n))  # no tensile contact force from damping
     return f_n, f_el, s_n, c_n
 
 

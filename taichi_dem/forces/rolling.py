@@ -13,6 +13,7 @@ acts on particle i, the partner gets the opposite torque.
 """
 import taichi as ti
 
+from . import typed
 from .hertz_mindlin import project_history
 
 
@@ -34,9 +35,9 @@ def constant_torque(w_roll, mu_r, f_n, r_eff, inv_inertia_sum, dt):
 @ti.func
 def epsd_torque(m_spring, n, w_roll, dt, mu_r, f_n, r_eff, s_n, inertia_r, eta_r):
     """Returns (torque on i, updated spring torque)."""
-    k_r = 2.25 * s_n * mu_r * mu_r * r_eff * r_eff
+    k_r = typed(2.25, s_n) * s_n * mu_r * mu_r * r_eff * r_eff
     m_spring = project_history(m_spring, n) - k_r * w_roll * dt
-    cap = ti.max(mu_r * r_eff * f_n, 0.0)  # f_n < 0 only with unclamped damping
+    cap = ti.max(mu_r * r_eff * f_n, typed(0.0, f_n))  # f_n < 0 only with unclamped damping
     mag2 = m_spring.norm_sqr()
     m_total = m_spring
     if mag2 >= cap * cap:  # plastic: spring torque held at the cap
@@ -44,5 +45,5 @@ def epsd_torque(m_spring, n, w_roll, dt, mu_r, f_n, r_eff, s_n, inertia_r, eta_r
             m_spring *= cap / ti.sqrt(mag2)
         m_total = m_spring
     else:
-        m_total = m_spring - 2.0 * eta_r * ti.sqrt(inertia_r * k_r) * w_roll
+        m_total = m_spring - typed(2.0 * eta_r, k_r) * ti.sqrt(inertia_r * k_r) * w_roll
     return m_total, m_spring
