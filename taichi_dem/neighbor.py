@@ -18,7 +18,10 @@
 import taichi as ti
 
 OVERFLOW = 8  # error bit returned by build()
-STRIP_CELLS = 24  # least cells along the strip axis per tile of a slab (read when a list is made)
+#: least cells along the strip axis per tile of a slab (read when a list is made). 1M settled bed,
+#: 2 threads, ns per particle-step by strip cells: 117 (one strip), 119 (181), 78.5 (121), 78.6 (72),
+#: 93 (25), 113 (12): long strips outgrow L2, short ones re-read their edges and stream in short runs
+STRIP_CELLS = 64
 
 
 @ti.data_oriented
