@@ -103,6 +103,9 @@ class SpreadConfig:
                 continue
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or not lo <= v <= hi:
                 raise ValueError(f"{key} must be in [{lo:g}, {hi:g}] {unit}, got {v!r}")
+        for key in ("counter_rotating", "cohesion"):
+            if not isinstance(getattr(self, key), bool):
+                raise ValueError(f"{key} must be true or false, got {getattr(self, key)!r}")
         if self.precision not in ("f32", "f64"):
             raise ValueError(f"precision must be 'f32' or 'f64', got {self.precision!r}")
         if self.pair_list not in PAIR_LISTS:
