@@ -6,7 +6,8 @@ settled bed is taken from the cache under ``--out`` (settled once, by the Taichi
 ``--settler liggghts``), so LIGGGHTS (``--peers``) and taichi_dem time the same bed from the same state: the
 settled positions, zero velocities, empty contact history.
 
-Per case (N × precision × variant), after ``--warmup`` steps (compilation, first list build):
+Per case (N × precision × variant), after ``--warmup`` steps (compilation, first list build) and the
+CPU path chooser's first decision:
 * particle-steps/s and contact-steps/s over ``--steps`` timed steps (best of ``--repeat``), wall time
   around ``Simulation.run`` with ``ti.sync()``;
 * bytes per particle: the sizes of every field of ``sim._engine`` (and its neighbour list) / capacity;
@@ -184,6 +185,14 @@ def engine_path(e) -> str:
     return "team" if getattr(e, "team", False) else "parallel"
 
 
+def until_path_chosen(sim, chunk: int = 50):
+    """Run on until the CPU path chooser has made its first decision, so that no probe of the slower
+    path falls into the timed steps (``engine.PathChooser``; a fixed path needs none)."""
+    path = getattr(sim._engine, "path", None)
+    while path is not None and path.fixed is None and path.phase != "hold":
+        sim.run(steps=chunk)
+
+
 def run_case(n, prec, variant, settled, args, log=print) -> dict:
     row = {"code": "taichi_dem", "N": n, "precision": prec, "variant": variant["name"], "arch": args.arch,
            "steps": args.steps, "status": "ok"}
@@ -193,6 +202,7 @@ def run_case(n, prec, variant, settled, args, log=print) -> dict:
                              **{k: variant[k] for k in bed.TERMS})
         with common.Stopwatch() as sw:
             sim.run(steps=args.warmup)
+            until_path_chosen(sim)
         row["warmup_s"] = sw.s
         pp0, pw0 = bed.contacts(sim)
         walls, rebuilds = [], []
