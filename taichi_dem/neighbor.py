@@ -61,11 +61,11 @@ class NeighborList:
             self.count_far = ti.field(ti.i32, shape=self.capacity)
         self.colored = bool(colored)
         if self.colored:
-            self._init_slabs(cell_size)
+            self._init_slabs()
         self.overflow_particle = ti.field(ti.i32, shape=())
         self.overflow_count = ti.field(ti.i32, shape=())
 
-    def _init_slabs(self, cell_size):
+    def _init_slabs(self):
         """Slabs across the axis with the most cells, one cell (the list range) thick, so every
         partner of a particle in slab s is in slab s - 1, s or s + 1 (positions at the last
         build; across the seam of a periodic axis too).
@@ -78,13 +78,11 @@ class NeighborList:
         in cell order: ``sub_start[(s n_strips + b) 3 + r]`` is where part r (0 first layer, 1
         middle, 2 last layer) of tile (s, b) begins. Only the end layers touch the next strips.
         With one strip every particle is in the middle part (the slab in plain cell order)."""
-        counts = [max(1, int(L // cell_size)) for L in self.L]
         best = (0, 1)
-        for a, c in enumerate(counts):
+        for a, c in enumerate(self.nc):
             if c > best[1]:
                 best = (a, c)
         self.slab_axis, self.n_slabs = best
-        self.slab_w = self.L[self.slab_axis] / self.n_slabs
         others = [a for a in range(3) if a != self.slab_axis]
         self.strip_axis = max(others, key=lambda a: (self.nc[a], -a))
         self.strip_cells_total = self.nc[self.strip_axis]
