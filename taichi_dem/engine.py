@@ -114,15 +114,13 @@ class PathChooser:
     parallel kernels, by timing both; their results are the same bits, so this decides speed
     only. ``fixed``: True or False to skip the timing. Otherwise it times PROBE steps of each
     path, keeps the faster for HOLD steps, then times the other again (scenes change as they run:
-    a spreading heap moves, a bed settles); the first decision takes the best of ROUNDS
-    alternating probes of each path. A parallel loop costs ~0.1 ms to start on the CPU, so
+    a spreading heap moves, a bed settles). A parallel loop costs ~0.1 ms to start on the CPU, so
     with one launch per loop one thread wins below a few thousand particles (SERIAL_BELOW); the
     CPU team pays no launch per step and is timed from SERIAL_BELOW_TEAM particles (the default
     spreading case, 872 particles, runs 25 % faster for it). On a GPU the parallel path always
     runs."""
 
     PROBE, HOLD = 200, 20000  # at most; ~2e6 particle-steps per probe for large scenes
-    ROUNDS = 2  # the first decision takes the best of this many probes of each path
 
     def __init__(self, fixed=None, n=0):
         self.fixed = fixed
@@ -131,7 +129,6 @@ class PathChooser:
             self.HOLD = 100 * self.PROBE
         self.cost = {True: None, False: None}  # seconds per step of each path, last measured
         self.current, self.phase, self.left = True, "probe", self.PROBE
-        self.initial = 2 * self.ROUNDS  # probes left before the first decision
         self._steps, self._secs = 0, 0.0
         self._warm = {True: False, False: False}
 
@@ -156,20 +153,9 @@ class PathChooser:
         self.left -= steps
         if self.left > 0:
             return
-        cost = self._secs / self._steps
+        self.cost[self.current] = self._secs / self._steps
         self._steps, self._secs = 0, 0.0
         other = not self.current
-        if self.initial > 0:  # alternate probes, keep each path's best: one stalled probe (another
-            self.initial -= 1  # process, the OS) once made a benchmark run on the 2x slower path
-            prev = self.cost[self.current]
-            self.cost[self.current] = cost if prev is None else min(prev, cost)
-            if self.initial > 0:
-                self.current, self.phase, self.left = other, "probe", self.PROBE
-            else:
-                self.current = min(self.cost, key=self.cost.get)
-                self.phase, self.left = "hold", self.HOLD
-            return
-        self.cost[self.current] = cost
         if self.phase == "probe" and self.cost[other] is not None:
             self.current = min(self.cost, key=self.cost.get)
             self.phase, self.left = "hold", self.HOLD

@@ -497,16 +497,8 @@ def test_path_chooser_keeps_the_faster_path_and_ignores_compile_time():
         seq.append("s" if c else "p")
         compile_time = 50.0 if k in (0, 4) else 0.0  # each path's first launch
         p.record(1, cost[c] + compile_time)
-    # warm-up launch + probe of each path, a second probe of each, then hold / re-probe
-    assert "".join(seq) == "ssss" + "pppp" + "sss" + "ppp" + "p" * 10 + "sss" + "p" * 10 + "sss"
+    assert "".join(seq) == "ssss" + "pppp" + "p" * 10 + "sss" + "p" * 10 + "sss" + "p" * 6
     assert p.cost == cost
-    stalled = PathChooser()  # the first probe of the faster path hits a stall: still chosen
-    stalled.PROBE, stalled.HOLD = 3, 10
-    stalled.left = stalled.PROBE
-    for k in range(20):
-        c = stalled.serial
-        stalled.record(1, cost[c] + (5.0 if (not c and k < 8) else 0.0))
-    assert not stalled.serial and stalled.phase == "hold"
     big = PathChooser(n=1_000_000)  # probes of ~2e6 particle-steps, at least 20 steps
     assert (big.PROBE, big.HOLD, big.budget()) == (20, 2000, 1)  # first launch: one untimed step
     assert PathChooser(n=10_000).PROBE == 200
