@@ -35,21 +35,23 @@ def evaluate(dtype):
     @ti.kernel
     def run():
         n = ti.Vector([tc(dtype, 0.0), tc(dtype, 0.6), tc(dtype, 0.8)])
-        e_star, r_eff, m_eff, damp, delta, vn = tc(dtype, 1.3e8), tc(dtype, 12.5e-6), tc(dtype, 3.3e-11), tc(dtype, 1.2), tc(dtype, 4e-8), tc(dtype, 0.05)
+        e_star, r_eff, m_eff = tc(dtype, 1.3e8), tc(dtype, 12.5e-6), tc(dtype, 3.3e-11)
+        damp, delta, vn = tc(dtype, 1.2), tc(dtype, 4e-8), tc(dtype, 0.05)
         f_n, f_el, s_n, c_n = normal_force(e_star, r_eff, m_eff, damp, delta, vn, True)
         if ti.static(all_of(dtype, f_n, f_el, s_n, c_n)):
             kept[0] = 1
         xi = ti.Vector([tc(dtype, 1e-9), tc(dtype, 0.0), tc(dtype, 0.0)])
         vt = ti.Vector([tc(dtype, 0.01), tc(dtype, -0.02), tc(dtype, 0.015)])
-        f_t, xi2 = mindlin_tangential(xi, n, vt, tc(dtype, 5e-8), s_n * tc(dtype, 0.8), c_n * tc(dtype, 0.9), tc(dtype, 0.5), f_el)
+        f_t, xi2 = mindlin_tangential(xi, n, vt, tc(dtype, 5e-8), s_n * tc(dtype, 0.8), c_n * tc(dtype, 0.9),
+                                      tc(dtype, 0.5), f_el)
         if ti.static(all_of(dtype, f_t, xi2)):
             kept[1] = 1
         w = ti.Vector([tc(dtype, 300.0), tc(dtype, -100.0), tc(dtype, 50.0)])
         m_c = constant_torque(w, tc(dtype, 0.24), f_n, r_eff, tc(dtype, 2e13), tc(dtype, 5e-8))
         if ti.static(all_of(dtype, m_c)):
             kept[2] = 1
-        m_e, m_s = epsd_torque(ti.Vector([tc(dtype, 1e-12), tc(dtype, 0.0), tc(dtype, 0.0)]), n, w, tc(dtype, 5e-8), tc(dtype, 0.24), f_n, r_eff, s_n,
-                               tc(dtype, 1e-20), 0.3)
+        m0 = ti.Vector([tc(dtype, 1e-12), tc(dtype, 0.0), tc(dtype, 0.0)])
+        m_e, m_s = epsd_torque(m0, n, w, tc(dtype, 5e-8), tc(dtype, 0.24), f_n, r_eff, s_n, tc(dtype, 1e-20), 0.3)
         if ti.static(all_of(dtype, m_e, m_s)):
             kept[3] = 1
         f_v = vdw_force(tc(dtype, 6.5e-20), r_eff, tc(dtype, 1e-8), 4e-10, 1e-7, 1.0)
