@@ -58,6 +58,7 @@ RANGES = {
 
 #: = taichi_dem.simulation.PAIR_LISTS (repeated so that configs validate without importing Taichi)
 PAIR_LISTS = ("auto", "full", "half", "colored")
+CPU_PATHS = ("team", "serial", "auto")
 
 #: sleeping threshold (mm/s). `python -m benchmarks sleep` (6 seeds): the default pass 1.27x faster; the
 #: indices move by no more than a 1 pm shift of one particle moves them (benchmarks/RESULTS.md)
@@ -89,6 +90,9 @@ class SpreadConfig:
     precision: str = "f64"
     arch: str = "cpu"
     pair_list: str = "auto"           # Simulation(pair_list=...): "auto" | "full" | "half" | "colored"
+    cpu_path: str = "team"            # "team": all Taichi threads, many steps per launch (from
+    #   engine.SERIAL_BELOW_TEAM particles, with >= 2 threads); "serial"; "auto": PathChooser times both.
+    #   Same bits on every path. Default pass: team 54.3 / 55.5 s, auto 61.9 s, serial 82.4 s
     dt_fraction: float = 0.15
     settle_steps: int = 30000
     frames: int = 20
@@ -108,6 +112,8 @@ class SpreadConfig:
                 raise ValueError(f"{key} must be true or false, got {getattr(self, key)!r}")
         if self.precision not in ("f32", "f64"):
             raise ValueError(f"precision must be 'f32' or 'f64', got {self.precision!r}")
+        if self.cpu_path not in CPU_PATHS:
+            raise ValueError(f"cpu_path must be one of {', '.join(CPU_PATHS)}, got {self.cpu_path!r}")
         if self.pair_list not in PAIR_LISTS:
             raise ValueError(f"pair_list must be one of {', '.join(PAIR_LISTS)}, got {self.pair_list!r}")
         if self.arch not in ("cpu", "gpu"):
@@ -235,8 +241,12 @@ def build(c: SpreadConfig, failure_dir="."):
 
     sleep = (Sleep(speed=c.sleep_speed_mm_s * 1e-3, steps=c.sleep_steps, wake_distance=c.d50_um * 1e-6)
              if c.sleep_speed_mm_s > 0 else None)
+    from ..engine import SERIAL_BELOW_TEAM, team_threads
+
+    team = len(pos) >= SERIAL_BELOW_TEAM and team_threads() >= 2
+    cpu_serial = {"auto": None, "serial": True, "team": False if team else None}[c.cpu_path]
     sim = td.Simulation(domain=dom, model=model, gravity=(0.0, 0.0, -9.81), precision=c.precision,
-                        failure_dir=failure_dir, sleep=sleep, pair_list=c.pair_list)
+                        failure_dir=failure_dir, sleep=sleep, pair_list=c.pair_list, cpu_serial=cpu_serial)
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(1, 0, 0), material=steel))
     sim.add_wall(td.Plane(point=(lay.x_hi, 0, 0), normal=(-1, 0, 0), material=steel))
