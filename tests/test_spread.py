@@ -57,6 +57,17 @@ def test_spread_config_rejects_an_unknown_pair_list():
         SpreadConfig(pair_list="fastest").validate()
 
 
+def test_spread_config_rejects_an_unknown_cpu_path_and_non_boolean_switches():
+    from taichi_dem.scenes.spreading import SpreadConfig
+
+    with pytest.raises(ValueError, match="cpu_path must be one of team, serial, auto"):
+        SpreadConfig(cpu_path="gpu").validate()
+    with pytest.raises(ValueError, match="counter_rotating must be true or false"):
+        SpreadConfig(counter_rotating="yes").validate()
+    for path in ("team", "serial", "auto"):
+        SpreadConfig(cpu_path=path).validate()
+
+
 @pytest.mark.slow
 def test_tiny_spread_end_to_end(ti_cpu, tmp_path):
     from taichi_dem.scenes.spread_run import run_spread
