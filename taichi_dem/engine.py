@@ -224,9 +224,11 @@ class Engine:
         self.mass = ti.field(real, cap)
         self.inv_inertia = ti.field(real, cap)
         self.mat = ti.field(ti.i32, cap)
-        if colored:  # partial sums of f and t from the slab before i's ([i, 0]) and after it ([i, 1]);
-            self.f_s = vec(real, (cap, 2))  # f and t take what i's own slab adds (see push)
-            self.t_s = vec(real, (cap, 2))
+        if colored:  # partial sums of f and t from the slab before i's ([i, 0]) and after it ([i, 1],
+            # the periodic seam only); f and t take what i's own slab adds (see push). Slot-major:
+            # the [i, 1] sums, almost never used, stay out of the cache lines of the [i, 0] ones
+            self.f_s = slot_major(ti.Vector.field(3, real), cap, 2)
+            self.t_s = slot_major(ti.Vector.field(3, real), cap, 2)
         self._parts = (self.f_s, self.t_s) if colored else (self.f, self.t)  # what push writes
         if self.sleep:
             self.asleep = ti.field(ti.i32, cap)  # 0 awake, 1 asleep, 2 woken (history to reset)
@@ -521,17 +523,18 @@ class Engine:
     def settle_slab(self, q, fuse, dt_drift, t, code, max_d2):
         """Slab q's forces are complete: :meth:`settle_places` over the whole slab."""
         return self.settle_places(self.nl.slab_start[q], self.nl.slab_start[q + 1], fuse, dt_drift,
-                                  t, code, max_d2)
+                                  t, code, max_d2, q == self.nl.seam_slab)
 
     @ti.func
-    def settle_places(self, p_lo, p_hi, fuse, dt_drift, t, code, max_d2):
+    def settle_places(self, p_lo, p_hi, fuse, dt_drift, t, code, max_d2, seam):
         """The particles at places [p_lo, p_hi) of the slab order have their forces complete: add
-        up each one's partial sums (:meth:`finish_forces`) and, with ``fuse``, kick and drift it
-        (:meth:`advance`, time step dt_drift, from t). Returns (code, max_d2) with the drifts'
-        NAN/LEFT bits and largest squared displacement taken in."""
+        up each one's partial sums (:meth:`finish_forces`; ``seam``: they are in the seam slab)
+        and, with ``fuse``, kick and drift it (:meth:`advance`, time step dt_drift, from t).
+        Returns (code, max_d2) with the drifts' NAN/LEFT bits and largest squared displacement
+        taken in."""
         for p in range(p_lo, p_hi):
             i = self.nl.slab_ids[p]
-            self.finish_forces(i)
+            self.finish_forces(i, seam)
             if fuse:
                 c, d2 = self.advance(i, dt_drift, dt_drift, t)
                 code |= c
@@ -543,40 +546,46 @@ class Engine:
         """The rows of slabs [lo, hi), strip by strip (tiles, see :class:`NeighborList`): for
         each strip b the tiles (lo, b) ... (hi - 1, b) in order, so a few tiles' data are in this
         core's cache at a time; each slab's rows still run in the slab's order, so the sums are
-        the same bits as slab by slab. A particle's forces are complete once every row that
-        reads it has run: after tile (s, b) that is so for the body of tile (s - 1, b) and the
-        last layer of tile (s - 1, b - 1) (:meth:`NeighborList.tile_body`), which are settled
-        (:meth:`settle_places`) while their data are still in the cache; with a periodic strip
-        axis the first layers of strip 0 wait for the last strip. The two end slabs lo and
-        hi - 1 wait for the neighbouring workers (:meth:`edge_slabs`). One pass over the data
-        per step."""
+        the same bits as slab by slab. Rows point forward in the slab order, so the rows that
+        read (and add to) a particle of tile (s, b) are in slabs s - 1 and s and in strips
+        b - 1 ... b + 1 (across a periodic strip axis too), and no later slab's rows touch it.
+        Its forces are complete once those rows ran: after tile (s, b) that is so for the body
+        of tile (s, b) (:meth:`NeighborList.tile_body`), the last layer of tile (s, b - 1) and,
+        after the last strip with a periodic strip axis, the first layer of tile (s, 0). These
+        are settled (:meth:`settle_places`) while their data are still in the cache. Slab lo
+        (which slab lo - 1's rows reach) and the seam slab (which slab 0's rows reach) wait for
+        the other workers (:meth:`edge_slabs`). One pass over the data per step."""
         code = 0
         max_d2 = 0.0
+        last = ti.static(self.nl.n_strips - 1)
         for b in range(ti.static(self.nl.n_strips)):
             for s in range(lo, hi):
                 t_lo, t_hi = self.nl.tile(s, b)
                 for p in range(t_lo, t_hi):
                     self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
-                if s - 1 > lo:
-                    b_lo, b_hi = self.nl.tile_body(s - 1, b)
-                    code, max_d2 = self.settle_places(b_lo, b_hi, fuse, dt_drift, t, code, max_d2)
+                if s > lo and s != self.nl.seam_slab:
+                    b_lo, b_hi = self.nl.tile_body(s, b)
+                    code, max_d2 = self.settle_places(b_lo, b_hi, fuse, dt_drift, t, code, max_d2, False)
                     if b > 0:
-                        l_lo, l_hi = self.nl.tile_part(s - 1, b - 1, 2)
-                        code, max_d2 = self.settle_places(l_lo, l_hi, fuse, dt_drift, t, code, max_d2)
-        if ti.static(self.nl.strip_periodic):
-            for s in range(lo + 1, hi - 1):
-                f_lo, f_hi = self.nl.tile_part(s, 0, 0)
-                code, max_d2 = self.settle_places(f_lo, f_hi, fuse, dt_drift, t, code, max_d2)
+                        l_lo, l_hi = self.nl.tile_part(s, b - 1, 2)
+                        code, max_d2 = self.settle_places(l_lo, l_hi, fuse, dt_drift, t, code, max_d2,
+                                                          False)
+                    if ti.static(self.nl.strip_periodic):
+                        if b == last:
+                            f_lo, f_hi = self.nl.tile_part(s, 0, 0)
+                            code, max_d2 = self.settle_places(f_lo, f_hi, fuse, dt_drift, t, code,
+                                                              max_d2, False)
         return code, max_d2
 
     @ti.func
     def edge_slabs(self, lo, hi, t, fuse, dt_drift, code, max_d2):
-        """Settle the end slabs lo and hi - 1 of a share, after every worker's :meth:`slab_pass`;
-        returns (code, max_d2) as :meth:`settle_slab` does."""
+        """Settle slab lo of a share and, if the share holds it, the seam slab, after every
+        worker's :meth:`slab_pass`; returns (code, max_d2) as :meth:`settle_slab` does."""
         if hi > lo:
             code, max_d2 = self.settle_slab(lo, fuse, dt_drift, t, code, max_d2)
-        if hi - 1 > lo:
-            code, max_d2 = self.settle_slab(hi - 1, fuse, dt_drift, t, code, max_d2)
+        q = self.nl.seam_slab
+        if q > lo and q < hi:
+            code, max_d2 = self.settle_slab(q, fuse, dt_drift, t, code, max_d2)
         return code, max_d2
 
     @ti.func
@@ -696,11 +705,12 @@ class Engine:
 
     # ------------------------------------------------------------------ neighbours
     def rebuild(self, n: int) -> int:
-        code = self.nl.build(n, self.x, self.radius, self.skin)
+        code = self.nl.build(n, self.x, self.radius, self.skin, by_cell=self.reorder_on)
         if code == 0:
-            self.remap_history(n)
-            self.sort_slabs(n)
+            self.remap_history(n)  # x_ref = x: the build's slab order stands
             self.reorder(n)
+        else:  # the old rows stay: so does their slab order
+            self.sort_slabs(n)
         return code
 
     def sort_slabs(self, n: int):
@@ -764,6 +774,19 @@ class Engine:
             self.nl.cell_major(n, self.perm)
         self.apply_perm(n)
         self.sort_slabs(n)  # the slots now run slab by slab
+
+    @ti.kernel
+    def backward_pairs(self, n: ti.i32) -> ti.i32:
+        """Coloured list: how many list entries point backward in the slab order (0 for rows
+        this engine built; rows restored from elsewhere may not be, and need a rebuild)."""
+        for p in range(n):
+            self.nl.rank[self.nl.slab_ids[p]] = p
+        c = 0
+        for i in range(n):
+            for k in range(self.nl.count[i]):
+                if self.nl.rank[self.nl.nb[i, k]] < self.nl.rank[i]:
+                    c += 1
+        return c
 
     @ti.kernel
     def apply_perm(self, n: ti.i32):
@@ -857,7 +880,7 @@ class Engine:
                     for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
                         self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
             for i in range(n):
-                self.finish_forces(i)
+                self.finish_forces(i, self.nl.slab_of[i] == self.nl.seam_slab)
         else:
             for i in range(n):
                 self.row(i, t, dt, hist_dt)
@@ -930,16 +953,22 @@ class Engine:
         self.push(self.t, self._parts[1], j, side, tq)
 
     @ti.func
-    def finish_forces(self, i):
-        """Coloured list: f = (f_before + f_own) + f_after (and t likewise), the partial sums set
-        back to 0: the same order on any number of threads."""
+    def finish_forces(self, i, seam):
+        """Coloured list: f = f_before + f_own (and t likewise), the partial sum set back to 0:
+        the same order on any number of threads. ``seam``: i is in the seam slab
+        (:attr:`NeighborList.seam_slab`), whose particles also have a sum from the slab after,
+        added last."""
         if ti.static(self.colored):
             zero3 = ti.Vector.zero(self.real, 3)
-            self.f[i] = (self.f_s[i, 0] + self.f[i]) + self.f_s[i, 1]
-            self.t[i] = (self.t_s[i, 0] + self.t[i]) + self.t_s[i, 1]
-            for k in ti.static(range(2)):
-                self.f_s[i, k] = zero3
-                self.t_s[i, k] = zero3
+            self.f[i] = self.f_s[i, 0] + self.f[i]
+            self.t[i] = self.t_s[i, 0] + self.t[i]
+            self.f_s[i, 0] = zero3
+            self.t_s[i, 0] = zero3
+            if seam:
+                self.f[i] = self.f[i] + self.f_s[i, 1]
+                self.t[i] = self.t[i] + self.t_s[i, 1]
+                self.f_s[i, 1] = zero3
+                self.t_s[i, 1] = zero3
 
     @ti.func
     def particle_forces(self, i, t, dt, hist_dt):

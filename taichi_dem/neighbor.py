@@ -9,8 +9,9 @@
   loops (Taichi's PrefixSumExecutor does not run on the CPU; a serial scan over ~10⁴ cells
   costs ~20 µs), so the order inside a cell is the particle order: the list is deterministic.
 * Verlet list (full by default: each pair appears in both rows, which lets force kernels
-  gather without float atomics; ``half=True`` keeps only j > i for the atomic-add variant): row i holds every j with |x_j - x_i| < r_i + r_j + skin, in fixed capacity
-  ``K`` per particle. Overflow is counted and reported with the first offending particle; it is
+  gather without float atomics; ``half=True`` keeps only j > i for the atomic-add variant; the
+  coloured list keeps each pair in the row of the particle ranked first in the slab order):
+  row i holds every j with |x_j - x_i| < r_i + r_j + skin, in fixed capacity ``K`` per particle. Overflow is counted and reported with the first offending particle; it is
   never silently truncated. The list is rebuilt when some particle has moved more than skin/2
   since the last build (checked by the integrator).
 """
@@ -95,6 +96,10 @@ class NeighborList:
         self.slab_of = ti.field(ti.i32, shape=self.capacity)
         self.key_of = ti.field(ti.i32, shape=self.capacity)
         self.slab_ids = ti.field(ti.i32, shape=self.capacity)
+        self.rank = ti.field(ti.i32, shape=self.capacity)  # place in the slab order (set_rank)
+        # rows point forward in the slab order, so the first slab's rows reach the last one
+        # across a periodic seam: its only particles with a sum from the slab after (side 2)
+        self.seam_slab = self.n_slabs - 1 if self.periodic[self.slab_axis] and self.n_slabs > 2 else -1
 
     @ti.func
     def slab_key(self, x):
@@ -125,9 +130,10 @@ class NeighborList:
 
     @ti.func
     def tile_body(self, s, b):
-        """The part of tile (s, b) that no row of another strip touches, except strip b - 1's
-        (which runs first): without its last layer unless b is the last strip, and without its
-        first layer in strip 0 of a periodic strip axis (the last strip touches it)."""
+        """The part of tile (s, b) that no row of a later strip touches (rows point forward in
+        the slab order, see ``Engine.slab_pass``): without its last layer unless b is the last
+        strip (strip b + 1 of slab s - 1 touches it), and without its first layer in strip 0 of
+        a periodic strip axis (the last strip of slab s - 1 touches it)."""
         t = s * ti.static(self.n_strips) + b
         lo = self.sub_start[3 * t]
         hi = self.sub_start[3 * t + 3]
@@ -190,18 +196,27 @@ class NeighborList:
             perm[q] = self.sorted_ids[q]
 
     @ti.kernel
-    def slab_major(self, n: ti.i32, perm: ti.template()):
-        """perm[p] = the particle at place p when slab by slab, tile part by tile part and, inside
-        a part, in cell order (a stable counting sort of the last build's cell order by
-        :meth:`sort_slabs`'s keys)."""
+    def set_rank(self, n: ti.i32, by_cell: ti.i32):
+        """rank[i] = the place of particle i in the slab order (:meth:`sort_slabs`'s keys of the
+        positions just binned), inside a tile part in cell order (``by_cell``, the order
+        :meth:`slab_major` renumbers to) or in particle order (the order sort_slabs gives)."""
         for q in range(self.n_keys):
             self.sub_fill[q] = 0
         ti.loop_config(serialize=True)
         for p in range(n):
-            i = self.sorted_ids[p]
+            i = p
+            if by_cell != 0:
+                i = self.sorted_ids[p]
             q = self.key_of[i]
-            perm[self.sub_start[q] + self.sub_fill[q]] = i
+            self.rank[i] = self.sub_start[q] + self.sub_fill[q]
             self.sub_fill[q] += 1
+
+    @ti.kernel
+    def slab_major(self, n: ti.i32, perm: ti.template()):
+        """perm[p] = the particle at place p when slab by slab, tile part by tile part and, inside
+        a part, in cell order (the last build's :meth:`set_rank` with ``by_cell``)."""
+        for i in range(n):
+            perm[self.rank[i]] = i
 
     def bytes_per_particle(self) -> float:
         return (4 * (2 + 2 * self.K + 2)) + 8.0 * self.n_cells / max(self.capacity, 1)
@@ -228,9 +243,21 @@ class NeighborList:
     def cell_index(self, c):
         return (c[2] * self.nc[1] + c[1]) * self.nc[0] + c[0]
 
+    def build(self, n: int, x, radius, skin: float, by_cell: bool = True) -> int:
+        """Fill ``nb_new``/``count_new`` for the first n particles from positions x. Returns
+        OVERFLOW or 0. Coloured list: also sorts the particles by slab at x (:meth:`sort_slabs`)
+        and ranks them in the slab order they will have (:meth:`set_rank`; ``by_cell``: the
+        renumbering that follows walks each tile part in cell order), and each pair goes to the
+        row of its lower-ranked particle, so rows point forward in the slab order."""
+        self.bin_cells(n, x)
+        if self.colored:
+            self.sort_slabs(n, x)
+            self.set_rank(n, int(by_cell))
+        return self.build_rows(n, x, radius, skin)
+
     @ti.kernel
-    def build(self, n: ti.i32, x: ti.template(), radius: ti.template(), skin: ti.f64) -> ti.i32:
-        """Fill ``nb_new``/``count_new`` for the first n particles. Returns OVERFLOW or 0."""
+    def bin_cells(self, n: ti.i32, x: ti.template()):
+        """Counting sort of the particles into cells (``cell_start``, ``sorted_ids``)."""
         for c in self.cell_fill:
             self.cell_fill[c] = 0
         for i in range(n):
@@ -240,8 +267,6 @@ class NeighborList:
         ti.loop_config(serialize=True)
         for c in range(self.n_cells):  # exclusive scan; fill reset for the scatter
             if c == 0:
-                self.overflow_count[None] = 0
-                self.overflow_particle[None] = n
                 self.cell_start[0] = 0
             self.cell_start[c + 1] = self.cell_start[c] + self.cell_fill[c]
             self.cell_fill[c] = 0
@@ -250,6 +275,12 @@ class NeighborList:
             c = self.cell_of[i]
             self.sorted_ids[self.cell_start[c] + self.cell_fill[c]] = i
             self.cell_fill[c] += 1
+
+    @ti.kernel
+    def build_rows(self, n: ti.i32, x: ti.template(), radius: ti.template(), skin: ti.f64) -> ti.i32:
+        """The list rows from the cells of :meth:`bin_cells`. Returns OVERFLOW or 0."""
+        self.overflow_count[None] = 0
+        self.overflow_particle[None] = n
         for i in range(n):
             xi = x[i]
             ri = ti.cast(radius[i], ti.f64)
@@ -277,7 +308,9 @@ class NeighborList:
                             for p in range(self.cell_start[c], self.cell_start[c + 1]):
                                 j = self.sorted_ids[p]
                                 take = j != i
-                                if ti.static(self.half):
+                                if ti.static(self.colored):
+                                    take = self.rank[j] > self.rank[i]
+                                elif ti.static(self.half):
                                     take = j > i
                                 if take:
                                     d = self.min_image(x[j] - xi)

@@ -637,6 +637,11 @@ class Simulation:
         e.sort_slabs(n)
         if e.reorder_on and "slot_order" in ck:  # the slots the run had: the same sums, the same bits
             e.set_order(n, np.asarray(ck["slot_order"], dtype=np.int32))
+        # rows from another kind of list (or an older version) may point backward in the slab
+        # order, which the coloured force pass relies on: then rebuild the list (the history
+        # goes with each pair; the restored forces stand)
+        if e.colored and e.backward_pairs(n) > 0:
+            self._rebuild(int(ck["step"]))
         self._forces_valid = True
         self._kicked = bool(ck.get("kicked", True))
 
