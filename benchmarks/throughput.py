@@ -165,7 +165,9 @@ def time_phases(sim, reps: int) -> dict:
 
     out = {}
     try:
-        out["build"] = timed(lambda: e.nl.build(n, e.x, e.radius, e.skin))
+        # by_cell=False: rank the pairs in the slab order the slots have now (no renumbering
+        # follows here), so that the rows the remap installs stay consistent with it
+        out["build"] = timed(lambda: e.nl.build(n, e.x, e.radius, e.skin, by_cell=False))
         out["remap"] = timed(lambda: e.remap_history(n))
         forces = getattr(e, "forces", e.compute_forces)  # the path the run used (team, serial or parallel)
         out["forces"] = timed(lambda: forces(n, sim.time, dt, dt))

@@ -28,11 +28,13 @@ Pair lists (``Simulation(pair_list=...)``):
 * "half": each pair once (in one of its two rows), both particles updated with float atomics;
   the sums are order-dependent on a GPU.
 * "colored": each pair once, without atomics: the particles are grouped in slabs one list range
-  thick, so a particle's partners are in its own or the two adjacent slabs. What the rows of a
-  slab add to a particle goes to one of three partial sums of that particle (from its own slab,
-  the slab before, the slab after; :meth:`Engine.push`), each written by one slab only and in
-  row order, and :meth:`Engine.finish_forces` adds the three in a fixed order. So any number of
-  slabs may run at once, in any order, and the sums are the same bits on any number of threads;
+  thick, so a particle's partners are in its own or the two adjacent slabs. Each pair is in the
+  row of the particle that comes first in the slab order, cyclically across a periodic seam
+  (:meth:`NeighborList.owns`), so a row reaches only its own slab and the next. What the rows of
+  a slab add to a particle goes to one of two partial sums of that particle (from its own slab,
+  from the slab before; :meth:`Engine.push`), each written by one slab only and in row order,
+  and :meth:`Engine.finish_forces` adds the two in a fixed order. So any number of slabs may run
+  at once, in any order, and the sums are the same bits on any number of threads;
   meant for CPUs (a GPU wants more parallelism than slabs give). The default on a CPU. (The
   name is from its first version, which ran the slabs in three colours, one colour pass after
   another: three passes over the data per step. On one thread that took 133-170 ns per
@@ -44,8 +46,9 @@ CPU the parallel path is a *team* (:meth:`Engine.run_team`): one launch runs up 
 whole steps on all Taichi threads, which stay in the kernel and meet at spin barriers between
 the phases (~1 µs each); each worker keeps the same particles in every phase and step, so
 their data stay in its cache. With the coloured list a worker walks its run of slabs once per
-step and settles (sums and drifts) each slab as soon as its neighbours have run, while it is
-still in the cache; only the two end slabs of each run wait for the next barrier. Long slabs
+step and settles (sums and drifts) each slab right after its own rows have run (the slab
+before's ran just before), while it is still in the cache; only the first slab of each run,
+which the previous worker's rows reach, waits for the next barrier. Long slabs
 (a 1M bed's hold 3300 spheres, 2.5 MB) are walked strip by strip, tiles of >= 64 cells, and
 settled tile by tile, so a few tiles' data are in L2 at a time (:meth:`Engine.slab_pass`). A small
 scene runs the same steps on one thread (:meth:`Engine.run_serial`); :class:`PathChooser`
@@ -55,8 +58,8 @@ Memory order: at every list build the slots are renumbered in cell order (the co
 slab by slab), so that the rows walked one after another and a particle's partners lie close in
 memory (:meth:`Engine.reorder`; ``order[slot]`` is the Simulation's index, which is what every
 host-side array uses). On the settled 10k bed this made a step 14 % (one thread) and 10 % (two)
-faster. In the half lists a pair stays in the row it was in, so its owner may be the higher
-slot; :meth:`Engine.remap_history` looks in both rows.
+faster. In the half lists a pair may change rows between builds (its owner may become the other
+particle); :meth:`Engine.remap_history` looks in both rows.
 """
 
 import numpy as np
@@ -224,11 +227,9 @@ class Engine:
         self.mass = ti.field(real, cap)
         self.inv_inertia = ti.field(real, cap)
         self.mat = ti.field(ti.i32, cap)
-        if colored:  # partial sums of f and t from the slab before i's ([i, 0]) and after it ([i, 1],
-            # the periodic seam only); f and t take what i's own slab adds (see push). Slot-major:
-            # the [i, 1] sums, almost never used, stay out of the cache lines of the [i, 0] ones
-            self.f_s = slot_major(ti.Vector.field(3, real), cap, 2)
-            self.t_s = slot_major(ti.Vector.field(3, real), cap, 2)
+        if colored:  # partial sums of f and t from the slab before i's (the only other slab whose
+            self.f_s = vec(real, cap)  # rows reach i); f and t take what i's own slab adds (see push)
+            self.t_s = vec(real, cap)
         self._parts = (self.f_s, self.t_s) if colored else (self.f, self.t)  # what push writes
         if self.sleep:
             self.asleep = ti.field(ti.i32, cap)  # 0 awake, 1 asleep, 2 woken (history to reset)
@@ -496,7 +497,9 @@ class Engine:
     @ti.func
     def team_share(self, w, n):
         """Worker w's share: slabs [lo, hi) of the coloured list, cut where the particle count
-        reaches w n / W (positions at the last build); rows [lo, hi) otherwise."""
+        reaches w n / W (positions at the last build; cutting by list entries instead, which
+        the first slab and those before a cut have more of, made no difference at 10k); rows
+        [lo, hi) otherwise."""
         lo = w * n // self.team_size
         hi = (w + 1) * n // self.team_size
         if ti.static(self.colored):
@@ -523,18 +526,17 @@ class Engine:
     def settle_slab(self, q, fuse, dt_drift, t, code, max_d2):
         """Slab q's forces are complete: :meth:`settle_places` over the whole slab."""
         return self.settle_places(self.nl.slab_start[q], self.nl.slab_start[q + 1], fuse, dt_drift,
-                                  t, code, max_d2, q == self.nl.seam_slab)
+                                  t, code, max_d2)
 
     @ti.func
-    def settle_places(self, p_lo, p_hi, fuse, dt_drift, t, code, max_d2, seam):
+    def settle_places(self, p_lo, p_hi, fuse, dt_drift, t, code, max_d2):
         """The particles at places [p_lo, p_hi) of the slab order have their forces complete: add
-        up each one's partial sums (:meth:`finish_forces`; ``seam``: they are in the seam slab)
-        and, with ``fuse``, kick and drift it (:meth:`advance`, time step dt_drift, from t).
+        up each one's partial sums (:meth:`finish_forces`) and, with ``fuse``, kick and drift it (:meth:`advance`, time step dt_drift, from t).
         Returns (code, max_d2) with the drifts' NAN/LEFT bits and largest squared displacement
         taken in."""
         for p in range(p_lo, p_hi):
             i = self.nl.slab_ids[p]
-            self.finish_forces(i, seam)
+            self.finish_forces(i)
             if fuse:
                 c, d2 = self.advance(i, dt_drift, dt_drift, t)
                 code |= c
@@ -546,15 +548,16 @@ class Engine:
         """The rows of slabs [lo, hi), strip by strip (tiles, see :class:`NeighborList`): for
         each strip b the tiles (lo, b) ... (hi - 1, b) in order, so a few tiles' data are in this
         core's cache at a time; each slab's rows still run in the slab's order, so the sums are
-        the same bits as slab by slab. Rows point forward in the slab order, so the rows that
-        read (and add to) a particle of tile (s, b) are in slabs s - 1 and s and in strips
-        b - 1 ... b + 1 (across a periodic strip axis too), and no later slab's rows touch it.
+        the same bits as slab by slab. Rows point forward (:meth:`NeighborList.owns`), so the
+        rows that read (and add to) a particle of tile (s, b), s > 0, are in slabs s - 1 and s
+        and in strips b - 1 ... b + 1 (across a periodic strip axis too), and no later slab's
+        rows touch it.
         Its forces are complete once those rows ran: after tile (s, b) that is so for the body
         of tile (s, b) (:meth:`NeighborList.tile_body`), the last layer of tile (s, b - 1) and,
         after the last strip with a periodic strip axis, the first layer of tile (s, 0). These
-        are settled (:meth:`settle_places`) while their data are still in the cache. Slab lo
-        (which slab lo - 1's rows reach) and the seam slab (which slab 0's rows reach) wait for
-        the other workers (:meth:`edge_slabs`). One pass over the data per step."""
+        are settled (:meth:`settle_places`) while their data are still in the cache. Slab lo,
+        which slab lo - 1's rows reach (for slab 0: the last slab's, across a periodic seam),
+        waits for the other workers (:meth:`edge_slabs`). One pass over the data per step."""
         code = 0
         max_d2 = 0.0
         last = ti.static(self.nl.n_strips - 1)
@@ -563,29 +566,24 @@ class Engine:
                 t_lo, t_hi = self.nl.tile(s, b)
                 for p in range(t_lo, t_hi):
                     self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
-                if s > lo and s != self.nl.seam_slab:
+                if s > lo:
                     b_lo, b_hi = self.nl.tile_body(s, b)
-                    code, max_d2 = self.settle_places(b_lo, b_hi, fuse, dt_drift, t, code, max_d2, False)
+                    code, max_d2 = self.settle_places(b_lo, b_hi, fuse, dt_drift, t, code, max_d2)
                     if b > 0:
                         l_lo, l_hi = self.nl.tile_part(s, b - 1, 2)
-                        code, max_d2 = self.settle_places(l_lo, l_hi, fuse, dt_drift, t, code, max_d2,
-                                                          False)
+                        code, max_d2 = self.settle_places(l_lo, l_hi, fuse, dt_drift, t, code, max_d2)
                     if ti.static(self.nl.strip_periodic):
                         if b == last:
                             f_lo, f_hi = self.nl.tile_part(s, 0, 0)
-                            code, max_d2 = self.settle_places(f_lo, f_hi, fuse, dt_drift, t, code,
-                                                              max_d2, False)
+                            code, max_d2 = self.settle_places(f_lo, f_hi, fuse, dt_drift, t, code, max_d2)
         return code, max_d2
 
     @ti.func
     def edge_slabs(self, lo, hi, t, fuse, dt_drift, code, max_d2):
-        """Settle slab lo of a share and, if the share holds it, the seam slab, after every
-        worker's :meth:`slab_pass`; returns (code, max_d2) as :meth:`settle_slab` does."""
+        """Settle slab lo of a share after every worker's :meth:`slab_pass`; returns (code,
+        max_d2) as :meth:`settle_slab` does."""
         if hi > lo:
             code, max_d2 = self.settle_slab(lo, fuse, dt_drift, t, code, max_d2)
-        q = self.nl.seam_slab
-        if q > lo and q < hi:
-            code, max_d2 = self.settle_slab(q, fuse, dt_drift, t, code, max_d2)
         return code, max_d2
 
     @ti.func
@@ -777,14 +775,14 @@ class Engine:
 
     @ti.kernel
     def backward_pairs(self, n: ti.i32) -> ti.i32:
-        """Coloured list: how many list entries point backward in the slab order (0 for rows
+        """Coloured list: how many list entries are not in their owner's row (0 for rows
         this engine built; rows restored from elsewhere may not be, and need a rebuild)."""
         for p in range(n):
             self.nl.rank[self.nl.slab_ids[p]] = p
         c = 0
         for i in range(n):
             for k in range(self.nl.count[i]):
-                if self.nl.rank[self.nl.nb[i, k]] < self.nl.rank[i]:
+                if not self.nl.owns(i, self.nl.nb[i, k]):
                     c += 1
         return c
 
@@ -865,9 +863,10 @@ class Engine:
 
         Coloured half list: the particles are grouped in slabs (see :class:`NeighborList`) and
         every slab runs as its own task; a particle's partners lie in its own or the two
-        adjacent slabs, and what a slab adds to a particle goes to that particle's partial sum
-        for this slab (own, before, after), which no other slab writes (:meth:`push`): no
-        atomics, and each sum is taken in one fixed order. :meth:`finish_forces` adds the three."""
+        adjacent slabs (a row only the next one, :meth:`NeighborList.owns`), and what a slab
+        adds to a particle goes to that particle's partial sum for this slab (own, before),
+        which no other slab writes (:meth:`push`): no atomics, and each sum is taken in one
+        fixed order. :meth:`finish_forces` adds the two."""
         dt = ti.cast(dt_, self.real)
         hist_dt = ti.cast(hist_dt_, self.real)
         if ti.static(self.colored):
@@ -880,7 +879,7 @@ class Engine:
                     for p in range(self.nl.slab_start[s], self.nl.slab_start[s + 1]):
                         self.particle_forces(self.nl.slab_ids[p], t, dt, hist_dt)
             for i in range(n):
-                self.finish_forces(i, self.nl.slab_of[i] == self.nl.seam_slab)
+                self.finish_forces(i)
         else:
             for i in range(n):
                 self.row(i, t, dt, hist_dt)
@@ -925,23 +924,24 @@ class Engine:
     @ti.func
     def push(self, fld: ti.template(), part: ti.template(), j, side, value):
         """fld[j] += value in the half-list modes. "half": an atomic add. Coloured list: ``side``
-        (:meth:`NeighborList.side`) says where the running row's slab lies from j: 0 its own slab
-        (into fld[j]), 1 the one before (part[j, 0]), 2 the one after (part[j, 1]). Only one slab
-        writes each of these sums of a particle, so slabs may run together without atomics."""
+        says where the running row's slab lies from j: 0 its own slab (into fld[j]), 1 the slab
+        before (part[j]; rows reach no other slab, see :meth:`NeighborList.owns`). Only one
+        slab writes each of these sums of a particle, so slabs may run together without atomics."""
         if ti.static(self.colored):
             if side == 0:
                 fld[j] = fld[j] + value
             else:
-                part[j, side - 1] = part[j, side - 1] + value
+                part[j] = part[j] + value
         else:
             fld[j] += value  # atomic add
 
     @ti.func
     def side_of(self, j, s_i):
-        """:meth:`NeighborList.side` of the running row's slab s_i seen from partner j (0 without slabs)."""
+        """1 if partner j is outside the running row's slab s_i (0 without slabs)."""
         side = 0
         if ti.static(self.colored):
-            side = self.nl.side(self.nl.slab_of[j], s_i)
+            if self.nl.slab_of[j] != s_i:
+                side = 1
         return side
 
     @ti.func
@@ -953,22 +953,15 @@ class Engine:
         self.push(self.t, self._parts[1], j, side, tq)
 
     @ti.func
-    def finish_forces(self, i, seam):
+    def finish_forces(self, i):
         """Coloured list: f = f_before + f_own (and t likewise), the partial sum set back to 0:
-        the same order on any number of threads. ``seam``: i is in the seam slab
-        (:attr:`NeighborList.seam_slab`), whose particles also have a sum from the slab after,
-        added last."""
+        the same order on any number of threads."""
         if ti.static(self.colored):
             zero3 = ti.Vector.zero(self.real, 3)
-            self.f[i] = self.f_s[i, 0] + self.f[i]
-            self.t[i] = self.t_s[i, 0] + self.t[i]
-            self.f_s[i, 0] = zero3
-            self.t_s[i, 0] = zero3
-            if seam:
-                self.f[i] = self.f[i] + self.f_s[i, 1]
-                self.t[i] = self.t[i] + self.t_s[i, 1]
-                self.f_s[i, 1] = zero3
-                self.t_s[i, 1] = zero3
+            self.f[i] = self.f_s[i] + self.f[i]
+            self.t[i] = self.t_s[i] + self.t[i]
+            self.f_s[i] = zero3
+            self.t_s[i] = zero3
 
     @ti.func
     def particle_forces(self, i, t, dt, hist_dt):

@@ -10,7 +10,8 @@
   costs ~20 µs), so the order inside a cell is the particle order: the list is deterministic.
 * Verlet list (full by default: each pair appears in both rows, which lets force kernels
   gather without float atomics; ``half=True`` keeps only j > i for the atomic-add variant; the
-  coloured list keeps each pair in the row of the particle ranked first in the slab order):
+  coloured list keeps each pair in the row of the particle that comes first in the slab order,
+  cyclically, see ``NeighborList.owns``):
   row i holds every j with |x_j - x_i| < r_i + r_j + skin, in fixed capacity ``K`` per particle. Overflow is counted and reported with the first offending particle; it is
   never silently truncated. The list is rebuilt when some particle has moved more than skin/2
   since the last build (checked by the integrator).
@@ -97,8 +98,7 @@ class NeighborList:
         self.key_of = ti.field(ti.i32, shape=self.capacity)
         self.slab_ids = ti.field(ti.i32, shape=self.capacity)
         self.rank = ti.field(ti.i32, shape=self.capacity)  # place in the slab order (set_rank)
-        # rows point forward in the slab order, so the first slab's rows reach the last one
-        # across a periodic seam: its only particles with a sum from the slab after (side 2)
+        # the last slab of a periodic slab axis (of more than 2): it owns its pairs with slab 0
         self.seam_slab = self.n_slabs - 1 if self.periodic[self.slab_axis] and self.n_slabs > 2 else -1
 
     @ti.func
@@ -151,17 +151,21 @@ class NeighborList:
         return self.sub_start[q], self.sub_start[q + 1]
 
     @ti.func
-    def side(self, s_j, s_i):
-        """Where slab s_i lies seen from slab s_j (a neighbour or s_j itself): 0 the same slab,
-        1 the slab before (lower index, across the periodic seam too), 2 the slab after. With
-        two slabs on a periodic axis each is before the other: 1."""
-        d = s_i - s_j
-        r = 0
-        if d != 0:
-            r = 2
-            if d == -1 or d == self.n_slabs - 1:
-                r = 1
-        return r
+    def owns(self, i, j):
+        """Does the pair (i, j) belong in row i? Rows point forward, cyclically: in a slab to the
+        particle ranked later (:attr:`rank`), across slabs to the next slab, and across the
+        seam of a periodic slab axis from the last slab to slab 0. So a row reaches only its
+        own slab and the next, and each particle's sums come from its own slab and the one
+        before (with two slabs on a periodic axis each is before the other: rank decides)."""
+        take = self.rank[j] > self.rank[i]
+        if ti.static(self.seam_slab >= 0):
+            s_i = self.slab_of[i]
+            s_j = self.slab_of[j]
+            if s_i == 0 and s_j == ti.static(self.seam_slab):
+                take = False
+            elif s_i == ti.static(self.seam_slab) and s_j == 0:
+                take = True
+        return take
 
     @ti.kernel
     def sort_slabs(self, n: ti.i32, x_ref: ti.template()):
@@ -309,7 +313,7 @@ class NeighborList:
                                 j = self.sorted_ids[p]
                                 take = j != i
                                 if ti.static(self.colored):
-                                    take = self.rank[j] > self.rank[i]
+                                    take = self.owns(i, j)
                                 elif ti.static(self.half):
                                     take = j > i
                                 if take:
