@@ -49,7 +49,7 @@ their data stay in its cache. With the coloured list a worker walks its run of s
 step and settles (sums and drifts) each slab right after its own rows have run (the slab
 before's ran just before), while it is still in the cache; only the first slab of each run,
 which the previous worker's rows reach, waits for the next barrier. Long slabs
-(a 1M bed's hold 3300 spheres, 2.5 MB) are walked strip by strip, tiles of >= 64 cells, and
+(a 1M bed's hold 3300 spheres, 2.5 MB) are walked strip by strip, tiles of >= 100 cells, and
 settled tile by tile, so a few tiles' data are in L2 at a time (:meth:`Engine.slab_pass`). A small
 scene runs the same steps on one thread (:meth:`Engine.run_serial`); :class:`PathChooser`
 times the two and keeps the faster. All paths give the same bits.

@@ -20,10 +20,11 @@
 import taichi as ti
 
 OVERFLOW = 8  # error bit returned by build()
-#: least cells along the strip axis per tile of a slab (read when a list is made). 1M settled bed,
-#: 2 threads, ns per particle-step by strip cells: 117 (one strip), 119 (181), 78.5 (121), 78.6 (72),
-#: 93 (25), 113 (12): long strips outgrow L2, short ones re-read their edges and stream in short runs
-STRIP_CELLS = 64
+#: least cells along the strip axis per tile of a slab (read when a list is made). Settled beds,
+#: 2 threads, ns per particle-step by strip cells (rows pointing forward, session 7): 1M 72.3 (one
+#: strip, 321 cells), 63.3 (160), 63.3 (107), 68.3 (64); 200k 58.0 (one strip, 143), 60.8 (71).
+#: Long strips outgrow L2, short ones re-read their edges and stream in short runs
+STRIP_CELLS = 100
 
 
 @ti.data_oriented
