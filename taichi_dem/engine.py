@@ -171,14 +171,17 @@ class Engine:
     def __init__(self, capacity, n_materials, pair_table, model, domain, walls, wall_packed,
                  real, gravity, skin, max_neighbors, cell_size, vdw_cutoff=0.0, coulomb_cutoff=0.0,
                  max_far_neighbors=0, sleep=None, half_list=False, colored=False, cpu_serial=None,
-                 cpu_team=True, reorder=True):
+                 cpu_team=True, reorder=True, particle_material=-1):
         """``vdw_cutoff`` > 0 compiles the van der Waals term in, ``coulomb_cutoff`` > 0 the charges
         (and the image charges on conducting walls); 0 leaves them out of the kernels.
         ``sleep``: None, or a :class:`~taichi_dem.simulation.Sleep` (compiled in only then).
         ``cpu_serial``: True/False fixes the CPU path, None lets :class:`PathChooser` time both.
         ``cpu_team``: on a CPU with several Taichi threads, run the parallel path as a team
         (:meth:`run_team`); False: one launch per loop, as on a GPU. ``reorder``: renumber the
-        slots in cell order at every list build (:meth:`reorder`; not with charges)."""
+        slots in cell order at every list build (:meth:`reorder`; not with charges).
+        ``particle_material`` >= 0: every particle has that material id (a new engine is built
+        when particles are added), so the contact kernels read their pair parameters at a
+        fixed place instead of looking up each partner's material."""
         self.capacity = int(capacity)
         self.real = real
         self.model = model
@@ -227,6 +230,7 @@ class Engine:
         self.mass = ti.field(real, cap)
         self.inv_inertia = ti.field(real, cap)
         self.mat = ti.field(ti.i32, cap)
+        self.one_material = int(particle_material)
         if colored:  # partial sums of f and t from the slab before i's (the only other slab whose
             self.f_s = vec(real, cap)  # rows reach i); f and t take what i's own slab adds (see push)
             self.t_s = vec(real, cap)
@@ -964,11 +968,21 @@ class Engine:
             self.t_s[i] = zero3
 
     @ti.func
+    def material_of(self, i):
+        """Particle i's material id: the one material all particles have, or its own."""
+        m = 0
+        if ti.static(self.one_material >= 0):
+            m = ti.static(self.one_material)
+        else:
+            m = self.mat[i]
+        return m
+
+    @ti.func
     def particle_forces(self, i, t, dt, hist_dt):
         """All contacts, cohesion and charges of particle i (its whole row of the list), and its walls."""
         xi_pos = self.x[i]
         ri = self.radius[i]
-        mi = self.mat[i]
+        mi = self.material_of(i)
         vi = self.v[i]
         vpi = self.vp[i]
         wi = self.w[i]
@@ -1002,7 +1016,7 @@ class Engine:
             if ti.static(self.vdw):
                 if dist2 < reach * reach and dist2 > 0.0:
                     dist = ti.sqrt(dist2)
-                    f_coh = vdw_force(self.pair["hamaker"][mi, self.mat[j]], ri * rj / rs, dist - rs,
+                    f_coh = vdw_force(self.pair["hamaker"][mi, self.material_of(j)], ri * rj / rs, dist - rs,
                                       self.vdw_z0, self.vdw_cutoff, self.vdw_scale)
                     fv = (f_coh / dist) * d  # eq. 11, attractive along n
                     force += fv
@@ -1031,7 +1045,7 @@ class Engine:
                     mr = self.mr[i, k]
                     roll_j = typed(ROLL_INERTIA, m_j) * m_j * rj * rj
                     inertia_r = roll_i * roll_j / (roll_i + roll_j)
-                fc, tt, m_roll, h, mr = self.contact(mi, self.mat[j], nrm, rs - dist, vc,
+                fc, tt, m_roll, h, mr = self.contact(mi, self.material_of(j), nrm, rs - dist, vc,
                                              (vpi - self.vp[j]).dot(nrm), wi - self.w[j],
                                              r_eff, m_eff, ri,
                                              inv_ii + inv_ij, inertia_r, self.xi[i, k], mr, dt,

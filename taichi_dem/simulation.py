@@ -323,7 +323,8 @@ class Simulation:
                               vdw_cutoff=self.vdw_cutoff(), coulomb_cutoff=qc, max_far_neighbors=k_far,
                               sleep=self.sleep, half_list=self.pair_list_used() == "half",
                               colored=self.pair_list_used() == "colored", cpu_serial=self.cpu_serial,
-                              cpu_team=self.cpu_team, reorder=self.reorder)
+                              cpu_team=self.cpu_team, reorder=self.reorder,
+                              particle_material=_only(self._host["material"][:self.n_particles]))
         self._engine_stale = False
         self._push_state()
         if old is not None:
@@ -655,6 +656,12 @@ class Simulation:
         self.step, self.time = int(ck["step"]), float(ck["time"])
         self._build_engine()
         self._restore_history(ck)
+
+
+def _only(ids) -> int:
+    """The one value of ``ids`` if they are all equal, else -1."""
+    ids = np.unique(ids)
+    return int(ids[0]) if len(ids) == 1 else -1
 
 
 def _rows_are_half(nb, count) -> bool:
