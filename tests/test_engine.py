@@ -298,6 +298,35 @@ def test_colored_half_list_agrees_with_gather(table1, rolling):
     np.testing.assert_array_equal(b.state()["position"], c.state()["position"])
 
 
+@pytest.mark.parametrize("reorder", [True, False])
+def test_colored_rows_point_forward_in_the_slab_order(table1, reorder):
+    """Each pair of the coloured list is in the row of the particle that comes first in the slab
+    order (inside a slab: the earlier place; across slabs: the slab before, cyclically across
+    the periodic seam), after every rebuild, with and without renumbering the slots; each pair
+    once. The force pass drifts a particle as soon as its own and the previous slab's rows ran,
+    which is only right for such rows."""
+    powder, steel = table1
+    s = dense_cloud(powder, steel, "f64", seed=4, rolling="epsd")
+    s.pair_list, s.reorder, s._skin_user = "colored", reorder, 0.4e-6  # thin skin: many builds
+    s.run(steps=300)
+    e, n = s._engine, s.n_particles
+    assert s.n_rebuilds >= 3 and e.nl.n_slabs >= 3 and e.nl.seam_slab == e.nl.n_slabs - 1
+    assert e.backward_pairs(n) == 0
+    ids = e.nl.slab_ids.to_numpy()[:n]
+    place = np.empty(n, int)
+    place[ids] = np.arange(n)
+    slab = e.nl.slab_of.to_numpy()[:n]
+    count, nb = e.nl.count.to_numpy()[:n], e.nl.nb.to_numpy()[:n]
+    i = np.repeat(np.arange(n), count)
+    j = nb[np.arange(nb.shape[1])[None, :] < count[:, None]]
+    same = slab[i] == slab[j]
+    assert np.all(place[j][same] > place[i][same])
+    assert np.all(slab[j][~same] == (slab[i][~same] + 1) % e.nl.n_slabs)
+    assert np.any(slab[i][~same] == e.nl.n_slabs - 1)  # the seam's pairs are there, in the last slab
+    pairs = np.sort(np.stack([i, j], 1), axis=1)
+    assert len(np.unique(pairs, axis=0)) == len(pairs)  # each pair once
+
+
 @pytest.mark.parametrize("cells", [2.5, 3.5])
 def test_colored_list_on_two_or_three_periodic_slabs(table1, cells):
     """With 2 (or 3) slabs across a periodic axis each slab is its neighbour's neighbour on both
