@@ -535,9 +535,9 @@ class Engine:
     @ti.func
     def settle_places(self, p_lo, p_hi, fuse, dt_drift, t, code, max_d2):
         """The particles at places [p_lo, p_hi) of the slab order have their forces complete: add
-        up each one's partial sums (:meth:`finish_forces`) and, with ``fuse``, kick and drift it (:meth:`advance`, time step dt_drift, from t).
-        Returns (code, max_d2) with the drifts' NAN/LEFT bits and largest squared displacement
-        taken in."""
+        up each one's partial sums (:meth:`finish_forces`) and, with ``fuse``, kick and drift it
+        (:meth:`advance`, time step dt_drift, from t). Returns (code, max_d2) with the drifts'
+        NAN/LEFT bits and largest squared displacement taken in."""
         for p in range(p_lo, p_hi):
             i = self.nl.slab_ids[p]
             self.finish_forces(i)
@@ -1016,8 +1016,8 @@ class Engine:
             if ti.static(self.vdw):
                 if dist2 < reach * reach and dist2 > 0.0:
                     dist = ti.sqrt(dist2)
-                    f_coh = vdw_force(self.pair["hamaker"][mi, self.material_of(j)], ri * rj / rs, dist - rs,
-                                      self.vdw_z0, self.vdw_cutoff, self.vdw_scale)
+                    f_coh = vdw_force(self.pair["hamaker"][mi, self.material_of(j)], ri * rj / rs,
+                                      dist - rs, self.vdw_z0, self.vdw_cutoff, self.vdw_scale)
                     fv = (f_coh / dist) * d  # eq. 11, attractive along n
                     force += fv
                     if ti.static(self.half):

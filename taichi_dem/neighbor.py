@@ -11,10 +11,10 @@
 * Verlet list (full by default: each pair appears in both rows, which lets force kernels
   gather without float atomics; ``half=True`` keeps only j > i for the atomic-add variant; the
   coloured list keeps each pair in the row of the particle that comes first in the slab order,
-  cyclically, see ``NeighborList.owns``):
-  row i holds every j with |x_j - x_i| < r_i + r_j + skin, in fixed capacity ``K`` per particle. Overflow is counted and reported with the first offending particle; it is
-  never silently truncated. The list is rebuilt when some particle has moved more than skin/2
-  since the last build (checked by the integrator).
+  cyclically, see ``NeighborList.owns``): row i holds every j with |x_j - x_i| < r_i + r_j +
+  skin, in fixed capacity ``K`` per particle. Overflow is counted and reported with the first
+  offending particle; it is never silently truncated. The list is rebuilt when some particle
+  has moved more than skin/2 since the last build (checked by the integrator).
 """
 
 import taichi as ti
@@ -253,7 +253,7 @@ class NeighborList:
         OVERFLOW or 0. Coloured list: also sorts the particles by slab at x (:meth:`sort_slabs`)
         and ranks them in the slab order they will have (:meth:`set_rank`; ``by_cell``: the
         renumbering that follows walks each tile part in cell order), and each pair goes to the
-        row of its lower-ranked particle, so rows point forward in the slab order."""
+        row :meth:`owns` names, so rows point forward in the slab order."""
         self.bin_cells(n, x)
         if self.colored:
             self.sort_slabs(n, x)
