@@ -780,7 +780,8 @@ class Engine:
     @ti.kernel
     def backward_pairs(self, n: ti.i32) -> ti.i32:
         """Coloured list: how many list entries are not in their owner's row (0 for rows
-        this engine built; rows restored from elsewhere may not be, and need a rebuild)."""
+        this engine built; rows restored from elsewhere may not be, and need a rebuild).
+        Sets ``nl.rank`` to the current slab order (only a list build reads it, and sets it)."""
         for p in range(n):
             self.nl.rank[self.nl.slab_ids[p]] = p
         c = 0
