@@ -12,8 +12,9 @@
   gather without float atomics; ``half=True`` keeps only j > i for the atomic-add variant; the
   coloured list keeps each pair in the row of the particle that comes first in the slab order,
   cyclically, see ``NeighborList.owns``): row i holds every j with |x_j - x_i| < r_i + r_j +
-  skin, in fixed capacity ``K`` per particle. Overflow is counted and reported with the first
-  offending particle; it is never silently truncated. The list is rebuilt when some particle
+  skin, closest first (``NeighborList.sort_row``), in fixed capacity ``K`` per particle.
+  Overflow is counted and reported with the first offending particle; it is never silently
+  truncated. The list is rebuilt when some particle
   has moved more than skin/2 since the last build (checked by the integrator).
 """
 
@@ -238,6 +239,32 @@ class NeighborList:
         return d
 
     @ti.func
+    def closeness(self, j, xi, ri, x: ti.template(), radius: ti.template()):
+        """|x_j - x_i|² / (r_i + r_j)²: below 1 for a pair in contact."""
+        d = self.min_image(x[j] - xi)
+        rs = ri + ti.cast(radius[j], ti.f64)
+        return d.norm_sqr() / (rs * rs)
+
+    @ti.func
+    def sort_row(self, i, m, xi, ri, x: ti.template(), radius: ti.template()):
+        """Order the first m entries of row i (being built) by :meth:`closeness`, closest first
+        (insertion sort, stable), so the pairs in contact come first and a force loop's
+        contact test runs true, then false: a branch the CPU predicts. Rows in the order they
+        were found made the settled 10k bed's step 6 % slower on one thread (105 vs 99 ns per
+        particle-step), the cost of mispredicting that test."""
+        for a in range(1, m):
+            j = self.nb_new[i, a]
+            g = self.closeness(j, xi, ri, x, radius)
+            b = a
+            while b > 0:
+                jp = self.nb_new[i, b - 1]
+                if self.closeness(jp, xi, ri, x, radius) <= g:
+                    break
+                self.nb_new[i, b] = jp
+                b -= 1
+            self.nb_new[i, b] = j
+
+    @ti.func
     def cell_coords(self, x):
         c = ti.Vector([0, 0, 0])
         for a in ti.static(range(3)):
@@ -330,6 +357,7 @@ class NeighborList:
                                             if cnt_far < self.K_far:
                                                 self.nb_far[i, cnt_far] = j
                                             cnt_far += 1
+            self.sort_row(i, ti.min(cnt, self.K), xi, ri, x, radius)
             if cnt > self.K:
                 ti.atomic_add(self.overflow_count[None], 1)
                 ti.atomic_min(self.overflow_particle[None], i)

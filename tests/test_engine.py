@@ -327,6 +327,33 @@ def test_colored_rows_point_forward_in_the_slab_order(table1, reorder):
     assert len(np.unique(pairs, axis=0)) == len(pairs)  # each pair once
 
 
+@pytest.mark.parametrize("pair_list", ["full", "colored"])
+def test_list_rows_put_the_closest_partners_first(table1, pair_list):
+    """A freshly built row lists its partners by |x_j - x_i| / (r_i + r_j), closest first, so
+    the pairs in contact come first (the force loop's contact test is then predictable); the
+    rows hold the same pairs as the distance rule says."""
+    powder, steel = table1
+    s = dense_cloud(powder, steel, "f64", seed=5, rolling="epsd")
+    s.pair_list = pair_list
+    s.run(steps=50)
+    e, n = s._engine, s.n_particles
+    assert e.nl.build(n, e.x, e.radius, e.skin) == 0
+    x, r = e.x.to_numpy()[:n], e.radius.to_numpy()[:n]
+    count, nb = e.nl.count_new.to_numpy()[:n], e.nl.nb_new.to_numpy()[:n]
+    L = np.asarray(s.domain.hi) - np.asarray(s.domain.lo)
+    per = np.asarray(s.domain.periodic)
+    sorted_rows = 0
+    for i in range(n):
+        js = nb[i, :count[i]]
+        d = x[js] - x[i]
+        d[:, per] -= L[per] * np.round(d[:, per] / L[per])
+        q = (d**2).sum(1) / (r[i] + r[js]) ** 2
+        assert np.all(np.diff(q) >= 0), (i, q)
+        assert np.all(q < ((r[i] + r[js] + e.skin) / (r[i] + r[js])) ** 2)
+        sorted_rows += count[i] >= 2
+    assert sorted_rows > n // 4  # rows long enough for the order to mean something
+
+
 @pytest.mark.parametrize("cells", [2.5, 3.5])
 def test_colored_list_on_two_or_three_periodic_slabs(table1, cells):
     """With 2 (or 3) slabs across a periodic axis each slab is its neighbour's neighbour on both
