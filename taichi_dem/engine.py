@@ -124,6 +124,7 @@ class PathChooser:
     runs."""
 
     PROBE, HOLD = 200, 20000  # at most; ~2e6 particle-steps per probe for large scenes
+    CHUNKS = 4  # a probe is timed in this many chunks; the fastest one counts
 
     def __init__(self, fixed=None, n=0):
         self.fixed = fixed
@@ -133,7 +134,15 @@ class PathChooser:
         self.cost = {True: None, False: None}  # seconds per step of each path, last measured
         self.current, self.phase, self.left = True, "probe", self.PROBE
         self._steps, self._secs = 0, 0.0
+        self._chunks = []  # seconds per step of the finished chunks of this probe or hold
         self._warm = {True: False, False: False}
+
+    @property
+    def chunk(self) -> int:
+        """Steps per timed chunk: a probe's time is the fastest of its CHUNKS chunks, so one
+        interruption (another process, a page fault storm, a list rebuild that compiles) does
+        not decide the path; a hold is timed in chunks of the same size or longer."""
+        return max(1, -(-self.PROBE // self.CHUNKS))
 
     @property
     def serial(self) -> bool:
@@ -143,7 +152,9 @@ class PathChooser:
         """Steps until the next decision (a cap on the next chunk); 1 for a path's first, untimed launch."""
         if self.fixed is not None:
             return 1 << 30
-        return self.left if self._warm[self.current] else 1
+        if not self._warm[self.current]:
+            return 1
+        return min(self.left, self.chunk) if self.phase == "probe" else self.left
 
     def record(self, steps: int, secs: float):
         if self.fixed is not None or steps <= 0:
@@ -154,10 +165,13 @@ class PathChooser:
         self._steps += steps
         self._secs += secs
         self.left -= steps
+        if self._steps >= self.chunk or self.left <= 0:
+            self._chunks.append(self._secs / self._steps)
+            self._steps, self._secs = 0, 0.0
         if self.left > 0:
             return
-        self.cost[self.current] = self._secs / self._steps
-        self._steps, self._secs = 0, 0.0
+        self.cost[self.current] = min(self._chunks)
+        self._chunks = []
         other = not self.current
         if self.phase == "probe" and self.cost[other] is not None:
             self.current = min(self.cost, key=self.cost.get)

@@ -60,5 +60,5 @@ def mindlin_tangential(xi, n, vt, dt, s_t, c_t, mu, f_limit):
     f_mag2 = f_t.norm_sqr()
     if f_mag2 > cap * cap:  # sliding (squared norms: the sqrt only when it slides)
         f_t *= cap / ti.sqrt(f_mag2)
-        xi = -(f_t - f_damp) / s_t  # history rescaled to the sliding force
+        xi = (f_damp - f_t) * (typed(1.0, s_t) / s_t)  # history rescaled to the sliding force
     return f_t, xi
