@@ -124,7 +124,7 @@ class PathChooser:
     runs."""
 
     PROBE, HOLD = 200, 20000  # at most; ~2e6 particle-steps per probe for large scenes
-    CHUNKS = 4  # a probe is timed in this many chunks; the fastest one counts
+    CHUNKS = 8  # a probe is timed in this many chunks; the fastest one counts (4 were not enough)
 
     def __init__(self, fixed=None, n=0):
         self.fixed = fixed

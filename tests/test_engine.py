@@ -564,12 +564,12 @@ def test_path_chooser_keeps_the_faster_path_and_ignores_compile_time():
 
 
 def test_path_chooser_is_not_misled_by_one_slow_chunk():
-    """One interrupted stretch of a probe (here 10 s lost in one of the parallel path's four
+    """One interrupted stretch of a probe (here 20 s lost in one of the parallel path's eight
     chunks) must not make the faster path look slower: a probe counts its fastest chunk."""
     from taichi_dem.engine import PathChooser
 
     p = PathChooser()
-    p.PROBE, p.HOLD = 8, 40
+    p.PROBE, p.HOLD = 16, 80
     p.left = p.PROBE
     cost = {True: 2.0, False: 1.0}
     chunks = {True: 0, False: 0}
@@ -577,7 +577,7 @@ def test_path_chooser_is_not_misled_by_one_slow_chunk():
         c = p.serial
         steps = p.budget()
         assert steps <= p.chunk == 2
-        spike = 10.0 if (not c and chunks[c] == 2) else 0.0  # the 2nd timed chunk of the parallel path
+        spike = 20.0 if (not c and chunks[c] == 2) else 0.0  # the 2nd timed chunk of the parallel path
         chunks[c] += 1
         p.record(steps, steps * cost[c] + spike)
     assert p.phase == "hold" and not p.serial and p.cost == cost
