@@ -117,7 +117,8 @@ class PathChooser:
     parallel kernels, by timing both; their results are the same bits, so this decides speed
     only. ``fixed``: True or False to skip the timing. Otherwise it times PROBE steps of each
     path, keeps the faster for HOLD steps, then times the other again (scenes change as they run:
-    a spreading heap moves, a bed settles). A parallel loop costs ~0.1 ms to start on the CPU, so
+    a spreading heap moves, a bed settles); sooner, if even the fastest chunk of the hold so far
+    is slower than the other path's last probe (a probe misread by a busy machine). A parallel loop costs ~0.1 ms to start on the CPU, so
     with one launch per loop one thread wins below a few thousand particles (SERIAL_BELOW); the
     CPU team pays no launch per step and is timed from SERIAL_BELOW_TEAM particles (the default
     spreading case, 872 particles, runs 25 % faster for it). On a GPU the parallel path always
@@ -168,6 +169,9 @@ class PathChooser:
         if self._steps >= self.chunk or self.left <= 0:
             self._chunks.append(self._secs / self._steps)
             self._steps, self._secs = 0, 0.0
+            other = self.cost[not self.current]
+            if self.phase == "hold" and other is not None and min(self._chunks) > other:
+                self.left = 0  # the held path runs slower than the other's last probe: time that again
         if self.left > 0:
             return
         self.cost[self.current] = min(self._chunks)

@@ -581,3 +581,26 @@ def test_path_chooser_is_not_misled_by_one_slow_chunk():
         chunks[c] += 1
         p.record(steps, steps * cost[c] + spike)
     assert p.phase == "hold" and not p.serial and p.cost == cost
+
+
+def test_path_chooser_leaves_a_hold_that_runs_slower_than_the_other_path():
+    """A hold whose fastest chunk so far is slower than the other path's last probe (the probe
+    was misread, or the scene changed) ends at once, and the other path is timed again."""
+    from taichi_dem.engine import PathChooser
+
+    p = PathChooser()
+    p.PROBE, p.HOLD = 16, 160
+    p.left = p.PROBE
+    cost = {True: 1.0, False: 3.0}  # one thread looks faster while probed ...
+    while p.phase == "probe":
+        steps = p.budget()
+        p.record(steps, steps * cost[p.serial])
+    assert p.phase == "hold" and p.serial
+    cost[True] = 4.0  # ... but runs slower than the parallel path in its hold
+    assert p.budget() == 160
+    p.record(20, 20 * cost[True])  # the first launch of the hold, 20 of its 160 steps
+    assert p.phase == "probe" and not p.serial and p.cost[True] == 4.0
+    while p.phase == "probe":
+        steps = p.budget()
+        p.record(steps, steps * cost[p.serial])
+    assert p.phase == "hold" and not p.serial
