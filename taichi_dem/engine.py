@@ -118,7 +118,8 @@ class PathChooser:
     only. ``fixed``: True or False to skip the timing. Otherwise it times PROBE steps of each
     path, keeps the faster for HOLD steps, then times the other again (scenes change as they run:
     a spreading heap moves, a bed settles); sooner, if even the fastest chunk of the hold so far
-    is slower than the other path's last probe (a probe misread by a busy machine). A parallel loop costs ~0.1 ms to start on the CPU, so
+    is slower than the other path's last probe (a probe misread by a busy machine; a hold runs
+    in launches of PROBE steps, so this is seen within PROBE steps). A parallel loop costs ~0.1 ms to start on the CPU, so
     with one launch per loop one thread wins below a few thousand particles (SERIAL_BELOW); the
     CPU team pays no launch per step and is timed from SERIAL_BELOW_TEAM particles (the default
     spreading case, 872 particles, runs 25 % faster for it). On a GPU the parallel path always
@@ -155,7 +156,12 @@ class PathChooser:
             return 1 << 30
         if not self._warm[self.current]:
             return 1
-        return min(self.left, self.chunk) if self.phase == "probe" else self.left
+        return min(self.left, self.chunk if self.phase == "probe" else self.PROBE)
+
+    @property
+    def decided(self) -> bool:
+        """A path is held and at least one chunk of the hold ran without undoing the choice."""
+        return self.fixed is not None or (self.phase == "hold" and len(self._chunks) > 0)
 
     def record(self, steps: int, secs: float):
         if self.fixed is not None or steps <= 0:

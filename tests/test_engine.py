@@ -597,10 +597,12 @@ def test_path_chooser_leaves_a_hold_that_runs_slower_than_the_other_path():
         p.record(steps, steps * cost[p.serial])
     assert p.phase == "hold" and p.serial
     cost[True] = 4.0  # ... but runs slower than the parallel path in its hold
-    assert p.budget() == 160
-    p.record(20, 20 * cost[True])  # the first launch of the hold, 20 of its 160 steps
+    assert p.budget() == p.PROBE and not p.decided  # a hold runs in launches of PROBE steps
+    p.record(16, 16 * cost[True])  # the first launch of the hold
     assert p.phase == "probe" and not p.serial and p.cost[True] == 4.0
     while p.phase == "probe":
         steps = p.budget()
         p.record(steps, steps * cost[p.serial])
     assert p.phase == "hold" and not p.serial
+    p.record(16, 16 * cost[False])
+    assert p.decided and not p.serial  # held: 3.0 per step is not slower than 4.0
