@@ -39,11 +39,9 @@ def epsd_torque(m_spring, n, w_roll, dt, mu_r, f_n, r_eff, s_n, inertia_r, eta_r
     m_spring = project_history(m_spring, n) - k_r * w_roll * dt
     cap = ti.max(mu_r * r_eff * f_n, typed(0.0, f_n))  # f_n < 0 only with unclamped damping
     mag2 = m_spring.norm_sqr()
-    m_total = m_spring
-    if mag2 >= cap * cap:  # plastic: spring torque held at the cap
-        if mag2 > 0.0:
-            m_spring *= cap / ti.sqrt(mag2)
-        m_total = m_spring
-    else:
-        m_total = m_spring - typed(2.0 * eta_r, k_r) * ti.sqrt(inertia_r * k_r) * w_roll
-    return m_total, m_spring
+    # Branch-free, as the Coulomb slide in hertz_mindlin (the plastic test is not predictable);
+    # plastic: spring torque held at the cap, no dashpot.
+    plastic = mag2 >= cap * cap
+    m_spring *= ti.select(plastic and mag2 > typed(0.0, mag2), cap / ti.sqrt(mag2), typed(1.0, cap))
+    c_r = ti.select(plastic, typed(0.0, k_r), typed(2.0 * eta_r, k_r) * ti.sqrt(inertia_r * k_r))
+    return m_spring - c_r * w_roll, m_spring
