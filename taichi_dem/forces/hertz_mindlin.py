@@ -58,10 +58,10 @@ def mindlin_tangential(xi, n, vt, dt, s_t, c_t, mu, f_limit):
     f_t = -s_t * xi + f_damp
     cap = mu * f_limit
     f_mag2 = f_t.norm_sqr()
-    # Branch-free: whether a contact slides follows no pattern a CPU can predict, and the
-    # mispredicted branch cost more than always taking the root and the reciprocal (RESULTS,
-    # session 8). The unselected lane may hold inf or nan (cap = 0, no force); it is discarded.
-    slide = f_mag2 > cap * cap
-    f_t *= ti.select(slide, cap / ti.sqrt(f_mag2), typed(1.0, cap))
-    xi = ti.select(slide, (f_damp - f_t) * (typed(1.0, s_t) / s_t), xi)  # rescaled to the slide
+    # A branch (unlike the EPSD cap): written branch-free with ti.select it ran 1.6 % faster, but
+    # LLVM then reassociated the force sums differently in different kernels, and the one-thread
+    # and parallel paths no longer gave the same bits (RESULTS, session 8).
+    if f_mag2 > cap * cap:  # sliding (squared norms: the sqrt only when it slides)
+        f_t *= cap / ti.sqrt(f_mag2)
+        xi = (f_damp - f_t) * (typed(1.0, s_t) / s_t)  # history rescaled to the sliding force
     return f_t, xi
