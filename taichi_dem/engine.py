@@ -119,11 +119,11 @@ class PathChooser:
     path, keeps the faster for HOLD steps, then times the other again (scenes change as they run:
     a spreading heap moves, a bed settles); sooner, if even the fastest chunk of the hold so far
     is slower than the other path's last probe (a probe misread by a busy machine; a hold runs
-    in launches of PROBE steps, so this is seen within PROBE steps). A parallel loop costs ~0.1 ms to start on the CPU, so
-    with one launch per loop one thread wins below a few thousand particles (SERIAL_BELOW); the
-    CPU team pays no launch per step and is timed from SERIAL_BELOW_TEAM particles (the default
-    spreading case, 872 particles, runs 25 % faster for it). On a GPU the parallel path always
-    runs."""
+    in launches of PROBE steps, so this is seen within PROBE steps). A parallel loop costs
+    ~0.1 ms to start on the CPU, so with one launch per loop one thread wins below a few
+    thousand particles (SERIAL_BELOW); the CPU team pays no launch per step and is timed from
+    SERIAL_BELOW_TEAM particles (the default spreading case, 872 particles, runs 25 % faster for
+    it). On a GPU the parallel path always runs."""
 
     PROBE, HOLD = 200, 20000  # at most; ~2e6 particle-steps per probe for large scenes
     CHUNKS = 8  # a probe is timed in this many chunks; the fastest one counts (4 were not enough)

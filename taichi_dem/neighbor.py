@@ -14,8 +14,8 @@
   cyclically, see ``NeighborList.owns``): row i holds every j with |x_j - x_i| < r_i + r_j +
   skin, closest first (``NeighborList.sort_row``), in fixed capacity ``K`` per particle.
   Overflow is counted and reported with the first offending particle; it is never silently
-  truncated. The list is rebuilt when some particle
-  has moved more than skin/2 since the last build (checked by the integrator).
+  truncated. The list is rebuilt when some particle has moved more than skin/2 since the last
+  build (checked by the integrator).
 """
 
 import taichi as ti

@@ -39,10 +39,9 @@ def epsd_torque(m_spring, n, w_roll, dt, mu_r, f_n, r_eff, s_n, inertia_r, eta_r
     m_spring = project_history(m_spring, n) - k_r * w_roll * dt
     cap = ti.max(mu_r * r_eff * f_n, typed(0.0, f_n))  # f_n < 0 only with unclamped damping
     mag2 = m_spring.norm_sqr()
-    # Branch-free: whether a contact is plastic follows no pattern a CPU can predict, and the
-    # mispredicted branch cost more than always taking the root (RESULTS, session 8). The
-    # unselected lane may hold nan (cap = 0); it is discarded.
-    # plastic: spring torque held at the cap, no dashpot.
+    # Plastic: spring torque held at the cap, no dashpot. Branch-free: whether a contact is
+    # plastic follows no pattern a CPU can predict, and the mispredicted branch cost more than
+    # always taking the roots (RESULTS, session 8). An unselected nan (cap = 0) is discarded.
     plastic = mag2 >= cap * cap
     m_spring *= ti.select(plastic and mag2 > typed(0.0, mag2), cap / ti.sqrt(mag2), typed(1.0, cap))
     c_r = ti.select(plastic, typed(0.0, k_r), typed(2.0 * eta_r, k_r) * ti.sqrt(inertia_r * k_r))
