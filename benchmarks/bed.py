@@ -42,12 +42,12 @@ def parse_variant(text: str) -> dict:
     :func:`simulation`."""
     parts = [p.strip().lower() for p in text.split("+") if p.strip()]
     if not parts or parts[0] not in ROLLING_ALIASES:
-        raise ValueError(f"variant {text!r}: must start with a rolling model {sorted(ROLLING_ALIASES)}")
+        raise common.ArgumentError(f"variant {text!r}: must start with a rolling model {sorted(ROLLING_ALIASES)}")
     terms = TERMS
     v = {"rolling": ROLLING_ALIASES[parts[0]], **{k: False for k in terms}}
     for p in parts[1:]:
         if p not in terms:
-            raise ValueError(f"variant {text!r}: unknown term {p!r} ({', '.join(terms)})")
+            raise common.ArgumentError(f"variant {text!r}: unknown term {p!r} ({', '.join(terms)})")
         v[p] = True
     v["name"] = "+".join([v["rolling"]] + [k for k in terms if v[k]])
     return v

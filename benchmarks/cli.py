@@ -12,6 +12,8 @@ import argparse
 import sys
 from importlib import import_module
 
+from benchmarks import common
+
 SUBCOMMANDS = {
     "throughput": ("benchmarks.throughput", "particle-steps/s on the settled dense bed (and LIGGGHTS with --peers)"),
     "accuracy": ("benchmarks.accuracy", "run time against error: binary impacts (and --spread)"),
@@ -50,7 +52,10 @@ def main(argv=None) -> int:
         parser.print_help()
         return 0
     args._argv = argv[1:]
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except common.ArgumentError as exc:  # a bad argument value: one line naming it, exit 2 (as argparse)
+        parser.exit(2, f"{parser.prog} {args.bench_command}: error: {exc}\n")
 
 
 def register(subparsers):

@@ -23,13 +23,25 @@ powder, so a single pair of runs says nothing about a 1 % effect. Reported per i
 
 The verdict for each index is one of: "within 1 %" (the whole 95 % interval inside ±1 %), "differs" (the
 interval excludes 0 and leaves ±1 %), or "not resolved" (the interval still straddles ±1 %: more seeds).
+
+A 1 % effect needs of the order of 200 seeds (the seed spread is ~5 % for the density), more than one session
+can run, so the ensemble is built up across sessions: with ``--pool CSV`` (the project keeps
+``benchmarks/data/sleep_ensemble.csv`` in the repository) every finished case is appended to the CSV with its
+ensemble key (a hash of the case's config without seed and arm) and the source tree it ran on (``--tree``,
+default the git commit), new runs start past the seeds already pooled (``--first-seed auto``), and the table
+is computed over every pooled seed of the current ensemble. A seed counts once, and only with both arms from
+the same tree (the same seed on another tree is not an independent sample). ``--collect`` pools what an
+interrupted run has finished without running anything.
 """
 from __future__ import annotations
 
 import argparse
+import csv
 import math
 import os
+import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -39,10 +51,21 @@ NAME = "sleep"
 INDICES = (("apparent_density_kg_m3", "density"), ("density_std_kg_m3", "density std"),
            ("roughness_um", "Ra"), ("coverage", "coverage"))
 CASE_S = 300.0  # one default case on one thread of this machine (s), for the duration estimate
+POOL = Path(__file__).resolve().parent / "data" / "sleep_ensemble.csv"
+POOL_COLUMNS = ("ensemble", "tree", "seed", "sleeping", "shifted", "sleep_speed_mm_s", "chaos_shift_nm",
+                *(k for k, _ in INDICES), "pass_wall_time_s", "n_particles")
 
 
 def add_arguments(p: argparse.ArgumentParser):
-    p.add_argument("--seeds", type=int, default=6, help="powder packings (seeds 0..N-1)")
+    p.add_argument("--seeds", type=int, default=6, help="powder packings (seeds K..K+N-1, K = --first-seed)")
+    p.add_argument("--first-seed", default="0",
+                   help="first seed K, or 'auto': one past the largest seed pooled for this ensemble (with --pool)")
+    p.add_argument("--pool", default=None, metavar="CSV",
+                   help=f"ensemble CSV to append finished cases to and analyse over (the project's: {POOL.parent.name}/"
+                        f"{POOL.name} under benchmarks/)")
+    p.add_argument("--tree", default=None, help="source-tree label stored with pooled cases (default: git commit)")
+    p.add_argument("--collect", action="store_true",
+                   help="run nothing: pool the cases already finished under --out and analyse")
     p.add_argument("--workers", type=int, default=None, help="local pool size (default: CPU count)")
     p.add_argument("--chaos", type=float, default=0.0, metavar="NM",
                    help="also run each seed without sleeping with the highest particle shifted by NM nm at the "
@@ -64,12 +87,13 @@ def parse_overrides(text: str) -> dict:
     out = parse(text)
     bad = sorted(set(out) - set(SpreadConfig.__dataclass_fields__))
     if bad:
-        raise ValueError(f"--set: unknown SpreadConfig field(s) {bad}")
+        raise common.ArgumentError(f"--set: unknown SpreadConfig field(s) {bad}")
     return out
 
 
-def case_params(seeds: int, overrides: dict, chaos_nm: float = 0.0, chaos_seeds: int | None = None) -> list[dict]:
-    """[(seed 0, sleep), (seed 0, no sleep), (seed 0, no sleep, shifted) if chaos_nm, (seed 1, sleep), ...]."""
+def case_params(seeds: int, overrides: dict, chaos_nm: float = 0.0, chaos_seeds: int | None = None,
+                first_seed: int = 0) -> list[dict]:
+    """[(seed K, sleep), (seed K, no sleep), (seed K, no sleep, shifted) if chaos_nm, (seed K+1, sleep), ...]."""
     from taichi_dem.scenes.spreading import SLEEP_SPEED_MM_S, SpreadConfig
 
     base = SpreadConfig(**{"frames": 0, **overrides})
@@ -77,13 +101,111 @@ def case_params(seeds: int, overrides: dict, chaos_nm: float = 0.0, chaos_seeds:
     arms = [dict(sleep_speed_mm_s=sleep_speed), dict(sleep_speed_mm_s=0.0)]
     shifted = dict(sleep_speed_mm_s=0.0, chaos_shift_nm=float(chaos_nm))
     out = []
-    for s in range(seeds):
-        with_chaos = chaos_nm > 0 and (chaos_seeds is None or s < chaos_seeds)
+    for s in range(first_seed, first_seed + seeds):
+        with_chaos = chaos_nm > 0 and (chaos_seeds is None or s < first_seed + chaos_seeds)
         for arm in arms + ([shifted] if with_chaos else []):
             d = base.to_dict()
             d.update(seed=s, **arm)
             out.append({k: v for k, v in d.items() if v is not None})
     return out
+
+
+#: config keys that pick a sample or change only how a case runs, not the physics: not in the ensemble key
+NOT_PHYSICS = ("seed", "chaos_shift_nm", "arch", "pair_list", "cpu_path", "frames", "checkpoint_interval",
+               "cache_dir")
+
+
+def ensemble_key(params: dict) -> str:
+    """Cases whose configs agree but for seed, arm and the ``NOT_PHYSICS`` keys sample one ensemble; this
+    hashes that config (the sleeping arm's threshold included: give the sleeping arm's params)."""
+    from taichi_dem.study.runner import case_key
+
+    return case_key({k: v for k, v in params.items() if k not in NOT_PHYSICS})
+
+
+def tree_id() -> str:
+    """Short git commit of this checkout ('+dirty' with uncommitted tracked changes), else 'unknown'."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                              check=True, timeout=30).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "-uno"], cwd=root, capture_output=True,
+                               text=True, timeout=30).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
+def read_pool(path) -> list[dict]:
+    """Rows of an ensemble CSV (numbers as floats, seed / arm flags as ints); [] if it does not exist."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    ints, texts = ("seed", "sleeping", "shifted", "n_particles"), ("ensemble", "tree")
+    out = []
+    with path.open(newline="") as fh:
+        for r in csv.DictReader(fh):
+            out.append({k: (v if k in texts else int(float(v)) if k in ints else float(v) if v != "" else math.nan)
+                        for k, v in r.items() if k in POOL_COLUMNS})
+    return out
+
+
+def pool_row(ensemble: str, tree: str, params: dict, metrics: dict) -> dict:
+    row = dict(ensemble=ensemble, tree=tree, seed=int(params["seed"]), sleeping=int(params["sleep_speed_mm_s"] > 0),
+               shifted=int(bool(params.get("chaos_shift_nm"))), sleep_speed_mm_s=float(params["sleep_speed_mm_s"]),
+               chaos_shift_nm=float(params.get("chaos_shift_nm") or 0.0))
+    row.update({k: metrics.get(k) for k in POOL_COLUMNS if k not in row})
+    return row
+
+
+def merge_pool(old: list[dict], new: list[dict]) -> list[dict]:
+    """``old`` + the rows of ``new`` not already in it (same ensemble, tree, seed and arm), in order."""
+    ident = lambda r: (r["ensemble"], r["tree"], int(r["seed"]), int(r["sleeping"]), int(r["shifted"]))  # noqa: E731
+    seen = {ident(r) for r in old}
+    out = list(old)
+    for r in new:
+        if ident(r) not in seen:
+            seen.add(ident(r))
+            out.append(r)
+    return out
+
+
+def write_pool(path, rows: list[dict]) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(POOL_COLUMNS))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: common._csv_value(r.get(k)) for k in POOL_COLUMNS})
+    os.replace(tmp, path)  # atomic: an interrupted merge never loses the pool
+    return path
+
+
+def pooled_cases(rows: list[dict], ensemble: str) -> tuple[list[tuple], list[str]]:
+    """The ensemble's cases as ``analyse`` input, one per seed and arm: for each seed the first tree (in
+    file order) that holds both arms; its shifted run only from that tree too. Returns (cases, trees used)."""
+    by_seed: dict[int, dict[str, dict[str, dict]]] = {}
+    for r in rows:
+        if r["ensemble"] != ensemble:
+            continue
+        arm = "shift" if r["shifted"] else ("on" if r["sleeping"] else "off")
+        by_seed.setdefault(int(r["seed"]), {}).setdefault(r["tree"], {}).setdefault(arm, r)
+    cases, trees = [], []
+    for seed, per_tree in sorted(by_seed.items()):
+        tree = next((t for t, arms in per_tree.items() if "on" in arms and "off" in arms), None)
+        if tree is None:
+            continue
+        trees.append(tree)
+        for arm, r in per_tree[tree].items():
+            cases.append((seed, arm == "on", r, arm == "shift"))
+    return cases, sorted(set(trees), key=trees.index)
+
+
+def next_seed(rows: list[dict], ensemble: str) -> int:
+    """One past the largest seed pooled for ``ensemble`` (0 for a new one)."""
+    return 1 + max((int(r["seed"]) for r in rows if r["ensemble"] == ensemble), default=-1)
 
 
 def t95(dof: int) -> float:
@@ -150,43 +272,95 @@ COLUMNS = [("index", "index", "s"), ("seeds", "seeds", "d"), ("mean_sleep", "mea
            ("chaos_abs_pct", "chaos floor abs diff %", ".2f"), ("verdict", "verdict", "s")]
 
 
+def _first_seed(text: str, pool: list[dict], ensemble: str) -> int:
+    if str(text).strip().lower() == "auto":
+        return next_seed(pool, ensemble)
+    try:
+        k = int(text)
+    except ValueError:
+        k = -1
+    if k < 0:
+        raise common.ArgumentError(f"--first-seed: {text!r}; allowed: an integer >= 0, or 'auto'")
+    return k
+
+
+def _collect(params: list[dict], store_dir) -> list:
+    """Finished cases of ``params`` in the case store, without running anything (as run_cases' cases)."""
+    from taichi_dem.study import runner
+
+    store = runner.CaseStore(store_dir)
+    out = []
+    for p in params:
+        key = runner.case_key(p, runner.SPREAD_CASE)
+        rec = store.load_result(key)
+        out.append(runner.CaseResult(key, p, "cached" if rec else "missing", rec["result"] if rec else None))
+    return out
+
+
 def run(args, argv=None) -> int:
     from taichi_dem.study import runner
 
     overrides = parse_overrides(args.set)
-    params = case_params(args.seeds, overrides, args.chaos, args.chaos_seeds)
+    pool = read_pool(args.pool) if args.pool else []
+    ensemble = ensemble_key(case_params(1, overrides)[0])
+    first = _first_seed(args.first_seed, pool, ensemble)
+    params = case_params(args.seeds, overrides, args.chaos, args.chaos_seeds, first_seed=first)
     workers = args.workers or max(1, os.cpu_count() or 1)
     est = CASE_S * math.ceil(len(params) / workers)
-    print(f"sleep: {len(params)} spreading cases ({args.seeds} seeds x sleeping on/off"
+    print(f"sleep: {len(params)} spreading cases (seeds {first}..{first + args.seeds - 1} x sleeping on/off"
           f"{' / shifted' if args.chaos > 0 else ''}), {workers} workers; "
-          f"expected duration ~{common.hms(est)}")
+          f"{'collecting finished cases only' if args.collect else f'expected duration ~{common.hms(est)}'}"
+          f"{f'; ensemble {ensemble}, {len(pool)} cases pooled in {args.pool}' if args.pool else ''}")
     if args.dry_run:
         return 0
     out = common.out_dir(args.out)
     info = common.machine_info("cpu")
     t0 = time.perf_counter()
-    rep = runner.run_cases(params, out / "sleep_cases", runner.SPREAD_CASE, workers=workers,
-                           progress=True, description="sleep on/off")
+    if args.collect:
+        cases = _collect(params, out / "sleep_cases")
+    else:
+        cases = runner.run_cases(params, out / "sleep_cases", runner.SPREAD_CASE, workers=workers,
+                                 progress=True, description="sleep on/off").cases
     done = [(int(c.params["seed"]), c.params["sleep_speed_mm_s"] > 0, c.result, bool(c.params.get("chaos_shift_nm")))
-            for c in rep.cases if c.result is not None]
-    for c in rep.cases:
-        if c.result is None:
+            for c in cases if c.result is not None]
+    for c in cases:
+        if c.result is None and not args.collect:
             print(f"  case seed {c.params['seed']} sleep {c.params['sleep_speed_mm_s']}: {c.status}: {c.error}")
-    rows, timing = analyse(done)
-    common.print_table(rows, COLUMNS, "Sleeping on/off, paired by seed")
-    print(f"pass wall time: sleeping {timing['pass_s_sleep']:.1f} s, without {timing['pass_s_nosleep']:.1f} s "
-          f"(speed-up {timing['speedup']:.2f}x over {timing['pairs']} seeds)")
     csv_rows = [dict(seed=s, sleeping=int(on), shifted=int(sh), **{k: m.get(k) for k, _ in INDICES},
                      pass_wall_time_s=m.get("pass_wall_time_s"), n_particles=m.get("n_particles"))
                 for s, on, m, sh in done]
     print(f"CSV: {common.write_csv(out / 'sleep_cases.csv', csv_rows)}")
+    source = "Per-case values: `benchmarks/out/sleep_cases.csv`."
+    if args.pool:
+        tree = args.tree or tree_id()
+        merged = merge_pool(pool, [pool_row(ensemble, tree, c.params, c.result) for c in cases if c.result is not None])
+        write_pool(args.pool, merged)
+        done, trees = pooled_cases(merged, ensemble)
+        print(f"pool: {len(merged) - len(pool)} cases added to {args.pool} ({len(merged)} in all); "
+              f"analysing the ensemble's {len({d[0] for d in done})} paired seeds from trees {', '.join(trees)}")
+        source = (f"Pooled over the ensemble's paired seeds in `{_repo_path(args.pool)}` (ensemble {ensemble}; "
+                  f"trees {', '.join(trees)}).")
+    rows, timing = analyse(done)
+    common.print_table(rows, COLUMNS, "Sleeping on/off, paired by seed")
+    print(f"pass wall time: sleeping {timing['pass_s_sleep']:.1f} s, without {timing['pass_s_nosleep']:.1f} s "
+          f"(speed-up {timing['speedup']:.2f}x over {timing['pairs']} seeds)")
     print(f"done in {common.hms(time.perf_counter() - t0)}")
     if args.record:
         body = [__doc__.split("\n\n")[1].replace("``", "`"), "", common.markdown_table(rows, COLUMNS), "",
-                f"Pass wall time (one thread per case): {timing['pass_s_sleep']:.1f} s with sleeping, "
+                f"Pass wall time ({workers} one-thread workers on {os.cpu_count()} cores): "
+                f"{timing['pass_s_sleep']:.1f} s with sleeping, "
                 f"{timing['pass_s_nosleep']:.1f} s without, speed-up {timing['speedup']:.2f}x "
-                f"(mean over {timing['pairs']} seeds). Per-case values: `benchmarks/out/sleep_cases.csv`."]
+                f"(mean over {timing['pairs']} seeds). {source}"]
         p = common.update_results(args.section or NAME, "Sleeping on and off (default spreading case)",
                                   "\n".join(body), info, common.command_line(NAME, argv), args.results)
         print(f"recorded in {p}")
-    return 0 if all(c.result is not None for c in rep.cases) else 1
+    return 0 if args.collect or all(c.result is not None for c in cases) else 1
+
+
+def _repo_path(path) -> str:
+    """``path`` relative to the repository when inside it (no machine paths in RESULTS)."""
+    p, root = Path(path).resolve(), Path(__file__).resolve().parent.parent
+    try:
+        return p.relative_to(root).as_posix()
+    except ValueError:
+        return p.name

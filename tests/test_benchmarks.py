@@ -128,14 +128,68 @@ def test_sleep_analysis_verdicts():
     assert timing["pairs"] == 8 and timing["speedup"] == pytest.approx(1.0)
 
 
+def test_sleep_pool_pairs_each_seed_once_within_one_tree(tmp_path):
+    """The cross-session ensemble: a seed counts once, with both arms from one tree; other ensembles, lone
+    arms and a second tree's run of the same seed are left out; the CSV round-trips."""
+    from benchmarks import sleep
+
+    def row(ens, tree, seed, on, d=300.0, shifted=0):
+        m = {"apparent_density_kg_m3": d, "density_std_kg_m3": 30.0, "roughness_um": 31.0, "coverage": 0.96,
+             "pass_wall_time_s": 50.0 if on else 60.0, "n_particles": 900}
+        p = {"seed": seed, "sleep_speed_mm_s": 0.2 if on else 0.0, "chaos_shift_nm": 1.0 if shifted else None}
+        return sleep.pool_row(ens, tree, p, m)
+
+    rows_ = [row("E", "A", 0, True, 301.0), row("E", "A", 0, False), row("E", "A", 1, True),  # seed 1: A lone arm
+             row("E", "B", 1, True, 303.0), row("E", "B", 1, False), row("E", "B", 0, True, 999.0),
+             row("E", "B", 0, False, 999.0), row("E", "B", 2, False), row("F", "A", 7, True),
+             row("F", "A", 7, False), row("E", "A", 0, False, 300.0, shifted=1)]
+    merged = sleep.merge_pool(rows_[:5], rows_)
+    assert len(merged) == len(rows_)
+    assert sleep.merge_pool(merged, rows_) == merged  # nothing twice
+    path = sleep.write_pool(tmp_path / "pool.csv", merged)
+    back = sleep.read_pool(path)
+    assert len(back) == len(merged) and back[3]["apparent_density_kg_m3"] == 303.0 and back[3]["tree"] == "B"
+    cases, trees = sleep.pooled_cases(back, "E")
+    assert trees == ["A", "B"]
+    assert sorted((s, on, sh) for s, on, _, sh in cases) == [(0, False, False), (0, False, True), (0, True, False),
+                                                            (1, False, False), (1, True, False)]
+    dens = {(s, on): m["apparent_density_kg_m3"] for s, on, m, sh in cases if not sh}
+    assert dens == {(0, True): 301.0, (0, False): 300.0, (1, True): 303.0, (1, False): 300.0}
+    assert sleep.next_seed(back, "E") == 3 and sleep.next_seed(back, "F") == 8 and sleep.next_seed(back, "G") == 0
+    rows_a, timing = sleep.analyse(cases)
+    assert rows_a[0]["diff_pct"] == pytest.approx(100 * 2.0 / 300.0 / 1.0) and timing["pairs"] == 2
+
+
+def test_sleep_ensemble_key_ignores_seed_arm_and_how_a_case_runs():
+    from benchmarks import sleep
+
+    on, off = sleep.case_params(1, {})
+    key = sleep.ensemble_key(on)
+    assert sleep.ensemble_key({**on, "seed": 5, "cpu_path": "serial", "cache_dir": "x", "arch": "gpu"}) == key
+    assert sleep.ensemble_key(off) != key  # the sleeping arm's threshold is part of the ensemble
+    assert sleep.ensemble_key({**on, "vs_mm_s": 120.0}) != key
+    assert [p["seed"] for p in sleep.case_params(2, {}, first_seed=4)] == [4, 4, 5, 5]
+
+
 def test_sleep_tiny(out):
     tiny = ("vs_mm_s=300,roller_diameter_mm=4,length_mm=0.3,supply_length_mm=0.5,heap_height_um=300,"
             f"settle_steps=4000,checkpoint_interval=0,cache_dir={out / 'sleep_cache'}")
-    text = bench("sleep", "--seeds", 2, "--workers", 2, "--out", out, "--set", tiny, timeout=900)
+    pool = out / "sleep_pool.csv"
+    text = bench("sleep", "--seeds", 2, "--workers", 2, "--out", out, "--set", tiny, "--pool", pool,
+                 "--first-seed", "auto", "--tree", "t1", timeout=900)
     r = rows(out / "sleep_cases.csv")
     assert sorted((int(x["seed"]), int(x["sleeping"])) for x in r) == [(0, 0), (0, 1), (1, 0), (1, 1)]
     assert all(float(x["coverage"]) > 0.5 for x in r)
     assert "paired diff" in text and "speed-up" in text
+    pooled = rows(pool)
+    assert sorted((int(x["seed"]), int(x["sleeping"]), x["tree"]) for x in pooled) == [
+        (0, 0, "t1"), (0, 1, "t1"), (1, 0, "t1"), (1, 1, "t1")]
+    # collecting the same finished cases again adds nothing; the next run would start at seed 2
+    text = bench("sleep", "--seeds", 2, "--first-seed", 0, "--out", out, "--set", tiny, "--pool", pool,
+                 "--tree", "t1", "--collect")
+    assert "0 cases added" in text and len(rows(pool)) == 4
+    assert "seeds 2..3" in bench("sleep", "--seeds", 2, "--set", tiny, "--pool", pool, "--first-seed", "auto",
+                                 "--dry-run")
 
 
 def test_accuracy_spread_sweep_tiny(out):
