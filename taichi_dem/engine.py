@@ -260,8 +260,11 @@ class Engine:
             self.t_s = vec(real, cap)
         self._parts = (self.f_s, self.t_s) if colored else (self.f, self.t)  # what push writes
         if self.sleep:
-            self.asleep = ti.field(ti.i32, cap)  # 0 awake, 1 asleep, 2 woken (history to reset)
+            # 0 awake, 1 asleep, 2 wake requested (by a partner, in the force pass), 3 woken at
+            # the last drift (full list: its row takes its partners' newer springs, handoff_springs)
+            self.asleep = ti.field(ti.i32, cap)
             self.calm = ti.field(ti.i32, cap)
+            self.slept_at = ti.field(ti.f64, cap)  # time of the last force pass before it slept
         if self.coulomb:
             self.charge = ti.field(real, cap)
         # -- contact history, aligned with the neighbour list rows; walls get their own slots
@@ -304,7 +307,8 @@ class Engine:
                                                             self.f, self.t)]
                                 + [(f, self.tmp_r) for f in (self.radius, self.mass, self.inv_inertia)]
                                 + [(f, self.tmp_i) for f in [self.mat, self.order]
-                                   + ([self.asleep, self.calm] if self.sleep else [])])
+                                   + ([self.asleep, self.calm] if self.sleep else [])]
+                                + ([(self.slept_at, self.tmp_r)] if self.sleep else []))
             epsd = self.rolling == EPSD
             self._perm_rows = [(self.xi, self.xi_tmp)] + ([(self.mr, self.mr_tmp)] if epsd else [])
             self._perm_walls = [(self.xi_w, self.xi_w_tmp)] + ([(self.mr_w, self.mr_w_tmp)] if epsd else [])
@@ -363,12 +367,14 @@ class Engine:
         d2 = 0.0
         moving = True
         if ti.static(self.sleep):
+            if self.asleep[i] == 3:  # woken at the last drift, its springs handed over since
+                self.asleep[i] = 0
             if self.asleep[i] != 0 and self.wakes(i, t):
                 self.asleep[i] = 2
-            if self.asleep[i] == 2:  # woken: integrate from rest
-                if ti.static(not self.half):  # its own copies of the pair springs froze: restart them
-                    self.reset_history(i)
+            if self.asleep[i] == 2:  # woken: integrate from rest, springs as they are
                 self.asleep[i] = 0
+                if ti.static(not self.half):  # its own copies of the pair springs froze meanwhile
+                    self.asleep[i] = 3
                 self.calm[i] = 0
             if self.asleep[i] == 1:
                 if ti.static(self.half):
@@ -464,6 +470,9 @@ class Engine:
                         c_f, d2_f = self.edge_slabs(0, self.nl.n_slabs, t, fuse, dt, c_f, d2_f)
                         drifted = fuse
                     else:
+                        if ti.static(self.sleep and not self.half):
+                            for i in range(n):
+                                self.handoff_springs(i)
                         for i in range(n):
                             self.row(i, t, dtr, hr)
         return 8 * done + code
@@ -546,9 +555,15 @@ class Engine:
     @ti.func
     def team_forces(self, lo, hi, t, dt, hist_dt, phase, zero):
         """The force phase of one step on a worker (rows [lo, hi); not the coloured list)."""
-        for i in range(lo, hi):
-            self.row(i, t, dt, hist_dt)
-        return self.team_barrier(phase, zero)
+        if ti.static(self.sleep and not self.half):  # the handoff reads partner rows: all of it
+            for i in range(lo, hi):  # before any row advances its springs
+                self.handoff_springs(i)
+            phase = self.team_barrier(phase, zero)
+        if phase >= 0:
+            for i in range(lo, hi):
+                self.row(i, t, dt, hist_dt)
+            phase = self.team_barrier(phase, zero)
+        return phase
 
     @ti.func
     def settle_slab(self, q, fuse, dt_drift, t, code, max_d2):
@@ -697,6 +712,7 @@ class Engine:
             self.calm[i] += 1
             if self.calm[i] >= self.calm_steps:
                 self.asleep[i] = 1
+                self.slept_at[i] = t
                 v = ti.zero(v)
                 w = ti.zero(w)
         else:
@@ -704,15 +720,27 @@ class Engine:
         return v, w
 
     @ti.func
-    def reset_history(self, i):
-        for k in range(self.K):
-            self.xi[i, k] = ti.Vector.zero(self.real, 3)
-            if ti.static(self.rolling == EPSD):
-                self.mr[i, k] = ti.Vector.zero(self.real, 3)
-        for w in ti.static(range(max(self.n_walls, 1))):
-            self.xi_w[i, w] = ti.Vector.zero(self.real, 3)
-            if ti.static(self.rolling == EPSD):
-                self.mr_w[i, w] = ti.Vector.zero(self.real, 3)
+    def handoff_springs(self, i):
+        """Full list, particle i woken at the last drift: its copies of the pair springs froze when
+        it fell asleep, while a partner awake since kept advancing its own copy. Where the
+        partner's copy is newer (the partner was awake in the last force pass, or fell asleep
+        later; a tie goes to the lower index) i takes it, seen from i (negated), so both copies
+        of each pair agree again and a pair's spring evolves whenever one of the two is awake,
+        as in the half lists, which keep one copy. Race-free in a parallel loop: of two woken
+        partners exactly one takes the other's copy, and nothing else is written. Wall springs
+        stay as they froze (a sleeper is at rest; a moving wall near it wakes it)."""
+        if self.asleep[i] == 3:
+            t_i = self.slept_at[i]
+            for k in range(self.nl.count[i]):
+                j = self.nl.nb[i, k]
+                t_j = self.slept_at[j]
+                if self.asleep[j] == 0 or t_j > t_i or (t_j == t_i and j < i):
+                    for q in range(self.nl.count[j]):
+                        if self.nl.nb[j, q] == i:
+                            self.xi[i, k] = -self.xi[j, q]
+                            if ti.static(self.rolling == EPSD):
+                                self.mr[i, k] = -self.mr[j, q]
+                            break
 
     @ti.kernel
     def zero_forces(self, n: ti.i32):
@@ -910,6 +938,9 @@ class Engine:
             for i in range(n):
                 self.finish_forces(i)
         else:
+            if ti.static(self.sleep and not self.half):
+                for i in range(n):
+                    self.handoff_springs(i)
             for i in range(n):
                 self.row(i, t, dt, hist_dt)
 
@@ -918,7 +949,7 @@ class Engine:
         """Particle i's list row and walls, unless it sleeps with the gather (then it keeps the
         force it fell asleep with); the half lists visit a sleeper's row for its awake partners."""
         if ti.static(self.sleep and not self.half):
-            if self.asleep[i] == 0:  # asleep when the pass began: its row waits (2: woken since)
+            if self.asleep[i] == 0 or self.asleep[i] == 3:  # 1, 2: asleep when the pass began
                 self.particle_forces(i, t, dt, hist_dt)
         else:
             self.particle_forces(i, t, dt, hist_dt)
@@ -1059,7 +1090,7 @@ class Engine:
                 vc = (vi - self.v[j]) + (ri * wi + rj * self.w[j]).cross(nrm)
                 if ti.static(self.sleep):
                     if vc.norm() > 2.0 * self.v_sleep:  # a moving partner wakes a sleeper (next step)
-                        if self.asleep[j] != 0:  # (a write of 2 only: the same result in any order)
+                        if self.asleep[j] == 1:  # (a write of 2 only: the same result in any order)
                             self.asleep[j] = 2
                         if ti.static(self.half):  # the pair is in this row only: wake i as well
                             if i_asleep:

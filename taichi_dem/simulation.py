@@ -73,7 +73,11 @@ class Sleep:
     ``wake_distance`` (m) of its surface, sleeps: it is not integrated and does not gather
     forces (it keeps its last force). It wakes when a moving wall comes within
     ``wake_distance`` or an awake partner touches it with a relative contact speed above
-    2 × ``speed``; a woken particle restarts its tangential and rolling springs from zero.
+    2 × ``speed``. Contact springs (tangential, rolling) are kept: a pair's spring advances
+    while either particle is awake and freezes while both sleep, wall springs are kept with
+    the sleeper, so a woken particle carries the static friction it slept with (every pair
+    list: the full list's woken row takes its partner's newer copy,
+    :meth:`~taichi_dem.engine.Engine.handoff_springs`).
     The spreading case's values and their effect on the indices are in benchmarks/RESULTS.md."""
 
     speed: float = 2e-4
@@ -592,7 +596,7 @@ class Simulation:
         if hasattr(e, "mr"):
             ck.update(mr=user(e.mr), mr_w=user(e.mr_w))
         if e.sleep:
-            ck.update(asleep=user(e.asleep), calm=user(e.calm))
+            ck.update(asleep=user(e.asleep), calm=user(e.calm), slept_at=user(e.slept_at))
         return ck
 
     def _restore_history(self, ck):
@@ -628,8 +632,12 @@ class Simulation:
             put(e.mr, ck["mr"], (k_new, 3))
             put(e.mr_w, ck["mr_w"][:, :nw], (nw, 3))
         if e.sleep and "asleep" in ck:
-            put(e.asleep, ck["asleep"], ())
+            # 3 = woken at the last drift: a checkpoint follows that step's forces, so its spring
+            # handoff is done; awake (0), no second handoff from a force re-evaluation
+            put(e.asleep, np.where(np.asarray(ck["asleep"]) == 3, 0, ck["asleep"]), ())
             put(e.calm, ck["calm"], ())
+            if "slept_at" in ck:
+                put(e.slept_at, ck["slept_at"], ())
         put(e.f, ck["force_raw"], (3,))
         put(e.t, ck["torque_raw"], (3,))
         put(e.v, ck["velocity_raw"], (3,))

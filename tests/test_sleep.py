@@ -1,6 +1,8 @@
 """Sleeping: resting particles stop being integrated and wake when disturbed."""
 import math
 
+import numpy as np
+
 import pytest
 
 import taichi_dem as td
@@ -89,3 +91,120 @@ def test_roller_wakes_sleeping_particles(table1, pair_list):
     sim.run(time=(1.2e-3 + 2 * R) / 0.5)
     s = sim.state()
     assert s["position"][0, 0] > 0  # pushed ahead by the roller, so it was woken
+
+
+def _incline_sim(powder, steel, pair_list, n_side=1, rolling="epsd", **kw):
+    """Spheres resting on a platform under gravity tilted 5° along x: static friction and the
+    rolling spring hold them (tan 5° < μ, μ_r), so they rest with loaded springs; they sleep
+    once they have crept slower than 1 µm/s for 10000 steps, i.e. at rest. A roller parked far
+    away (a wall that may move) is the wake trigger. n_side > 1: a row of spheres along y."""
+    model = model_for(powder, steel, rolling=rolling)
+    g = 9.81
+    a = math.radians(5.0)
+    m = powder.density * 4 / 3 * math.pi * R**3
+    e_star, _ = effective_moduli(powder, steel)
+    z0 = R - settle_overlap(e_star, R, m)
+    sim = td.Simulation(domain=td.Box(lo=(-40 * R, -40 * R, 0), hi=(40 * R, 40 * R, 40 * R)), model=model,
+                        gravity=(g * math.sin(a), 0.0, -g * math.cos(a)), backup_interval=0,
+                        sleep=Sleep(speed=1e-6, steps=10000, wake_distance=30e-6), pair_list=pair_list, **kw)
+    sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
+    roller = td.Roller(radius=2e-3, gap=2 * R + 10e-6, start_x=-0.9e-3, translational_velocity=0.0,
+                       surface_velocity_ratio=0.0, material=steel, start_time=0.0)
+    sim.add_wall(roller)
+    pos = [[0.0, k * 1.98 * R, z0] for k in range(n_side)]
+    sim.add_particles(position=pos, radius=R, material=powder)
+    return sim, roller
+
+
+@pytest.mark.parametrize("pair_list", ["full", "colored"])
+def test_a_woken_sphere_keeps_its_wall_springs(table1, pair_list):
+    """A sphere held on a 5° slope by its tangential and rolling wall springs sleeps, then a
+    roller parked next to it (not touching) wakes it. Woken, it must stay where it is: its
+    springs still hold it: it moves by 1e-15 m (restarting them from zero, as the full list did,
+    let it slip by 7.7e-11 m)."""
+    powder, steel = table1
+    sim, roller = _incline_sim(powder, steel, pair_list)
+    sim.run(steps=14000)
+    assert sim.n_asleep() == 1
+    x_sleep = sim.state()["position"][0].copy()
+    roller.start_x = 0.0  # its lowest line 10 µm above the sphere: within the wake distance
+    sim.update_wall(roller)
+    sim.run(steps=3000)
+    assert sim.n_asleep() == 0  # the parked roller keeps it awake
+    moved = float(np.linalg.norm(sim.state()["position"][0] - x_sleep))
+    assert moved < 1e-13, moved
+
+
+def _pile(powder, steel, pair_list, **kw):
+    """14 spheres dropped as a pyramid (3 x 3, 2 x 2, 1) onto the platform; they settle into a
+    small pile with loaded pair and wall springs and sleep at rest (slower than 1 µm/s for 10000
+    steps). A roller parked far away is the wake trigger (wake distance 150 µm)."""
+    model = model_for(powder, steel, rolling="epsd")
+    sim = td.Simulation(domain=td.Box(lo=(-40 * R, -40 * R, 0), hi=(40 * R, 40 * R, 40 * R)), model=model,
+                        backup_interval=0, sleep=Sleep(speed=1e-6, steps=10000, wake_distance=150e-6),
+                        pair_list=pair_list, **kw)
+    sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
+    roller = td.Roller(radius=2e-3, gap=6 * R, start_x=-2e-3, translational_velocity=0.0,
+                       surface_velocity_ratio=0.0, material=steel, start_time=0.0)
+    sim.add_wall(roller)
+    s = 2.04 * R
+    pos = [[(i - 1) * s, (j - 1) * s, R] for i in range(3) for j in range(3)]
+    pos += [[(i - 0.5) * s, (j - 0.5) * s, 2.45 * R] for i in range(2) for j in range(2)]
+    pos += [[0.0, 0.0, 3.95 * R]]
+    sim.add_particles(position=pos, radius=R, material=powder)
+    return sim, roller
+
+
+def _pair_spring_mismatch(sim):
+    """Largest |ξ_ij + ξ_ji| over the pairs held in both rows (full list), and the largest |ξ|."""
+    ck = sim.checkpoint()
+    nb, cnt, xi = ck["nb"], ck["nb_count"], ck["xi"]
+    worst = size = 0.0
+    for i in range(len(cnt)):
+        for k in range(cnt[i]):
+            j = nb[i, k]
+            for q in range(cnt[j]):
+                if nb[j, q] == i:
+                    worst = max(worst, float(np.abs(xi[i, k] + xi[j, q]).max()))
+                    size = max(size, float(np.abs(xi[i, k]).max()))
+    return worst, size
+
+
+@pytest.mark.parametrize("pair_list,kw", [("full", {}), ("full", dict(cpu_serial=False)),
+                                          ("full", dict(cpu_serial=False, cpu_team=False)), ("colored", {})])
+def test_a_woken_pile_keeps_its_springs(table1, pair_list, kw):
+    """A small pile sleeps at rest, then a roller parked above it wakes every sphere at once.
+    Woken, the pile must stay put (it moves by ~1e-14 m; restarting the springs from zero, as the
+    full list did, let it slump by 1.2e-10 m). In the full list each pair has two copies of its
+    springs, frozen at different times while the spheres fell asleep one by one: the woken row
+    takes the newer one, so the copies agree (ξ_ij = -ξ_ji) and are not zero. The one-thread,
+    team and parallel paths give the same bits (the handoff is race-free), and so does a run
+    resumed from a checkpoint taken just after the wake."""
+    powder, steel = table1
+    sim, roller = _pile(powder, steel, pair_list, **kw)
+    sim.run(steps=40000)
+    assert sim.n_asleep() == 14
+    x_sleep = sim.state()["position"].copy()
+    roller.start_x = 0.0  # lowest line 6R above the platform: within 150 µm of every sphere
+    sim.update_wall(roller)
+    sim.run(steps=1)
+    assert sim.n_asleep() == 0
+    if pair_list == "full":
+        worst, size = _pair_spring_mismatch(sim)
+        assert size > 1e-12 and worst <= 1e-9 * size, (worst, size)
+    ck = sim.checkpoint()  # just after the wake: a resumed run must not hand the springs over twice
+    sim.run(steps=3000)
+    moved = float(np.abs(sim.state()["position"] - x_sleep).max())
+    assert moved < 1e-13, moved
+    if not kw:
+        again, roller2 = _pile(powder, steel, pair_list)
+        roller2.start_x = 0.0
+        again.update_wall(roller2)
+        again.restore(ck)
+        again.run(steps=3000)
+        assert again.state()["position"].tobytes() == sim.state()["position"].tobytes()
+    _PILE_BITS.setdefault(pair_list, sim.state()["position"].tobytes())
+    assert sim.state()["position"].tobytes() == _PILE_BITS[pair_list]
+
+
+_PILE_BITS: dict = {}
