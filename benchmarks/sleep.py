@@ -16,6 +16,8 @@ powder, so a single pair of runs says nothing about a 1 % effect. Reported per i
 * the seed-to-seed spread (standard deviation over seeds without sleeping, in % of the mean) — the scale
   of the run-to-run noise that any comparison has to beat;
 * the pass wall time with and without sleeping (mean ratio = the speed-up);
+* "seeds for ±1 %": how many seeds the 95 % interval would need to fit inside ±1 %, if the mean
+  difference and its scatter stay as measured;
 * with ``--chaos NM``: a third run per seed, without sleeping, in which the highest particle is shifted by
   NM nm at the start of the pass (``SpreadConfig.chaos_shift_nm``). The mean |difference| between it and
   the unshifted run is the chaos floor: how far two runs drift apart from a change far below any physical
@@ -231,7 +233,17 @@ def _paired(pairs, key):
         verdict = "not resolved"
     return dict(mean_a=float(a.mean()), mean_b=ref, sd_b=float(b.std(ddof=1)) if n > 1 else math.nan,
                 diff_pct=float(diff.mean()), ci_lo_pct=lo, ci_hi_pct=hi,
-                mean_abs_pct=float(np.abs(diff).mean()), verdict=verdict)
+                mean_abs_pct=float(np.abs(diff).mean()), verdict=verdict,
+                seeds_for_1pct=seeds_for(diff, 1.0))
+
+
+def seeds_for(diff: np.ndarray, tol: float) -> float:
+    """Seeds at which the 95 % interval of mean(diff) would fit inside ±tol, if the mean and the
+    scatter stay as measured (normal approximation): (1.96 sd / (tol - |mean|))²; inf if |mean| >= tol."""
+    if len(diff) < 2:
+        return math.nan
+    room = tol - abs(float(diff.mean()))
+    return math.ceil((1.96 * float(diff.std(ddof=1)) / room) ** 2) if room > 0 else math.inf
 
 
 def analyse(results: list[tuple]) -> tuple[list[dict], dict]:
@@ -253,7 +265,7 @@ def analyse(results: list[tuple]) -> tuple[list[dict], dict]:
             row.update(mean_sleep=p["mean_a"], mean_nosleep=p["mean_b"],
                        seed_spread_pct=100.0 * p["sd_b"] / p["mean_b"], diff_pct=p["diff_pct"],
                        ci_lo_pct=p["ci_lo_pct"], ci_hi_pct=p["ci_hi_pct"], abs_diff_pct=p["mean_abs_pct"],
-                       verdict=p["verdict"])
+                       verdict=p["verdict"], seeds_for_1pct=p["seeds_for_1pct"])
         if chaos:
             row["chaos_abs_pct"] = _paired(chaos, key)["mean_abs_pct"]
         rows.append(row)
@@ -269,7 +281,8 @@ COLUMNS = [("index", "index", "s"), ("seeds", "seeds", "d"), ("mean_sleep", "mea
            ("mean_nosleep", "mean, no sleeping", ".4g"), ("seed_spread_pct", "seed spread %", ".2f"),
            ("diff_pct", "paired diff %", "+.2f"), ("ci_lo_pct", "95% CI lo %", "+.2f"),
            ("ci_hi_pct", "95% CI hi %", "+.2f"), ("abs_diff_pct", "mean abs diff %", ".2f"),
-           ("chaos_abs_pct", "chaos floor abs diff %", ".2f"), ("verdict", "verdict", "s")]
+           ("chaos_abs_pct", "chaos floor abs diff %", ".2f"), ("verdict", "verdict", "s"),
+           ("seeds_for_1pct", "seeds for ±1 %", ".0f")]
 
 
 def _first_seed(text: str, pool: list[dict], ensemble: str) -> int:
