@@ -16,8 +16,8 @@ powder, so a single pair of runs says nothing about a 1 % effect. Reported per i
 * the seed-to-seed spread (standard deviation over seeds without sleeping, in % of the mean) — the scale
   of the run-to-run noise that any comparison has to beat;
 * the pass wall time with and without sleeping (mean ratio = the speed-up);
-* "seeds for ±1 %": how many seeds the 95 % interval would need to fit inside ±1 %, if the mean
-  difference and its scatter stay as measured;
+* "seeds for ±1 %": how many seeds would narrow the 95 % interval to ±1 % at the scatter measured
+  (it fits inside ±1 % then only if the mean difference is near 0);
 * with ``--chaos NM``: a third run per seed, without sleeping, in which the highest particle is shifted by
   NM nm at the start of the pass (``SpreadConfig.chaos_shift_nm``). The mean |difference| between it and
   the unshifted run is the chaos floor: how far two runs drift apart from a change far below any physical
@@ -238,12 +238,11 @@ def _paired(pairs, key):
 
 
 def seeds_for(diff: np.ndarray, tol: float) -> float:
-    """Seeds at which the 95 % interval of mean(diff) would fit inside ±tol, if the mean and the
-    scatter stay as measured (normal approximation): (1.96 sd / (tol - |mean|))²; inf if |mean| >= tol."""
+    """Seeds at which the 95 % interval of mean(diff) would be ±tol wide, at the scatter measured
+    (normal approximation): (1.96 sd / tol)². Whether it then fits inside ±tol depends on the mean."""
     if len(diff) < 2:
         return math.nan
-    room = tol - abs(float(diff.mean()))
-    return math.ceil((1.96 * float(diff.std(ddof=1)) / room) ** 2) if room > 0 else math.inf
+    return math.ceil((1.96 * float(diff.std(ddof=1)) / tol) ** 2)
 
 
 def analyse(results: list[tuple]) -> tuple[list[dict], dict]:

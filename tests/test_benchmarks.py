@@ -127,7 +127,7 @@ def test_sleep_analysis_verdicts():
                        "coverage": "not resolved"}
     assert timing["pairs"] == 8 and timing["speedup"] == pytest.approx(1.0)
     need = {r["index"]: r["seeds_for_1pct"] for r in rows_}
-    assert need["density"] <= 2 and need["Ra"] == float("inf") and need["coverage"] > 8
+    assert need["density"] <= 2 and need["Ra"] <= 2 and need["coverage"] > 8
 
 
 def test_sleep_pool_pairs_each_seed_once_within_one_tree(tmp_path):
