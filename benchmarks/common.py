@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+
 class ArgumentError(ValueError):
     """A benchmark argument outside its allowed values: ``python -m benchmarks`` prints it as one line and
     exits 2 (every other exception keeps its traceback)."""

@@ -29,11 +29,11 @@ interval excludes 0 and leaves ±1 %), or "not resolved" (the interval still str
 A 1 % effect needs of the order of 200 seeds (the seed spread is ~5 % for the density), more than one session
 can run, so the ensemble is built up across sessions: with ``--pool CSV`` (the project keeps
 ``benchmarks/data/sleep_ensemble.csv`` in the repository) every finished case is appended to the CSV with its
-ensemble key (a hash of the case's config without seed and arm) and the source tree it ran on (``--tree``,
-default the git commit), new runs start past the seeds already pooled (``--first-seed auto``), and the table
-is computed over every pooled seed of the current ensemble. A seed counts once, and only with both arms from
-the same tree (the same seed on another tree is not an independent sample). ``--collect`` pools what an
-interrupted run has finished without running anything.
+ensemble key (a hash of the case's config without seed, arm and the ``NOT_PHYSICS`` keys, which change only
+how a case runs) and the source tree it ran on (``--tree``, default the git commit), new runs start past the
+seeds already pooled (``--first-seed auto``), and the table is computed over every pooled seed of the current
+ensemble. A seed counts once, and only with both arms from the same tree (the same seed on another tree is not
+an independent sample). ``--collect`` pools what an interrupted run has finished without running anything.
 """
 from __future__ import annotations
 
