@@ -190,7 +190,7 @@ def engine_path(e) -> str:
 def until_path_chosen(sim, chunk: int = 50):
     """Run on until the CPU path chooser has made its first decision and held it for one chunk
     (which would undo a misread probe), so that no probe falls into the timed steps
-    (``engine.PathChooser``; a fixed path needs none)."""
+    (``paths.PathChooser``; a fixed path needs none)."""
     path = getattr(sim._engine, "path", None)
     while path is not None and not path.decided:
         sim.run(steps=chunk)

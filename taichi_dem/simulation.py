@@ -27,12 +27,14 @@ import taichi as ti
 
 from .contact import ContactModel
 from .domain import Box
-from .engine import LEFT_DOMAIN, MAX_FUSED, NAN, REBUILD, Engine, TeamTimeout
+from .engine import Engine
+from .integrate import LEFT_DOMAIN, NAN, REBUILD
+from .paths import MAX_FUSED, TeamTimeout
 from .errors import SimulationError
 from .materials import Material, rayleigh_time
 from .neighbor import OVERFLOW
 
-TEAM = 16  # _fail code: a CPU team barrier timed out (engine.TeamTimeout)
+TEAM = 16  # _fail code: a CPU team barrier timed out (paths.TeamTimeout)
 
 DEFAULT_DT_FRACTION = 0.15
 #: "full": gather over a full list (each pair evaluated twice, no atomics, pair forces cancel bit
@@ -96,7 +98,7 @@ class Simulation:
     ``pair_list`` (see :mod:`taichi_dem.engine`: "full" gather, "half" with atomics, "colored"
     half list without atomics, "auto" = colored on a CPU and full on a GPU), ``cpu_serial``
     (None: time the one-thread and the parallel path and keep the faster,
-    :class:`~taichi_dem.engine.PathChooser`; True/False: fix it; both give the same bits;
+    :class:`~taichi_dem.paths.PathChooser`; True/False: fix it; both give the same bits;
     ignored on a GPU), ``cpu_team`` (True: the parallel CPU path keeps all Taichi threads in one
     launch for many steps, :meth:`~taichi_dem.engine.Engine.run_team`; False: one launch per
     parallel loop; the same bits either way), ``reorder`` (True: renumber the particles on the

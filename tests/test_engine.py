@@ -541,7 +541,7 @@ def test_team_barrier_timeout_stops_the_run_with_the_last_good_state(table1, tmp
 
 
 def test_path_chooser_keeps_the_faster_path_and_ignores_compile_time():
-    from taichi_dem.engine import PathChooser
+    from taichi_dem.paths import PathChooser
 
     p = PathChooser()
     p.PROBE, p.HOLD = 3, 10
@@ -566,7 +566,7 @@ def test_path_chooser_keeps_the_faster_path_and_ignores_compile_time():
 def test_path_chooser_is_not_misled_by_one_slow_chunk():
     """One interrupted stretch of a probe (here 20 s lost in one of the parallel path's eight
     chunks) must not make the faster path look slower: a probe counts its fastest chunk."""
-    from taichi_dem.engine import PathChooser
+    from taichi_dem.paths import PathChooser
 
     p = PathChooser()
     p.PROBE, p.HOLD = 16, 80
@@ -586,7 +586,7 @@ def test_path_chooser_is_not_misled_by_one_slow_chunk():
 def test_path_chooser_leaves_a_hold_that_runs_slower_than_the_other_path():
     """A hold whose fastest chunk so far is slower than the other path's last probe (the probe
     was misread, or the scene changed) ends at once, and the other path is timed again."""
-    from taichi_dem.engine import PathChooser
+    from taichi_dem.paths import PathChooser
 
     p = PathChooser()
     p.PROBE, p.HOLD = 16, 160

@@ -92,7 +92,7 @@ class SpreadConfig:
     arch: str = "cpu"
     pair_list: str = "auto"           # Simulation(pair_list=...): "auto" | "full" | "half" | "colored"
     cpu_path: str = "team"            # "team": all Taichi threads, many steps per launch (from
-    #   engine.SERIAL_BELOW_TEAM particles, with >= 2 threads); "serial"; "auto": PathChooser times both.
+    #   paths.SERIAL_BELOW_TEAM particles, with >= 2 threads); "serial"; "auto": PathChooser times both.
     #   Same bits on every path. Default pass: team 54.3 / 55.5 s, auto 61.9 s, serial 82.4 s
     dt_fraction: float = 0.15
     settle_steps: int = 30000
@@ -242,7 +242,7 @@ def build(c: SpreadConfig, failure_dir="."):
 
     sleep = (Sleep(speed=c.sleep_speed_mm_s * 1e-3, steps=c.sleep_steps, wake_distance=c.d50_um * 1e-6)
              if c.sleep_speed_mm_s > 0 else None)
-    from ..engine import SERIAL_BELOW_TEAM, team_threads
+    from ..paths import SERIAL_BELOW_TEAM, team_threads
 
     team = len(pos) >= SERIAL_BELOW_TEAM and team_threads() >= 2
     cpu_serial = {"auto": None, "serial": True, "team": False if team else None}[c.cpu_path]
