@@ -524,14 +524,14 @@ def test_team_barrier_timeout_stops_the_run_with_the_last_good_state(table1, tmp
     spin gives up, and the run stops with a SimulationError that says what to change and
     leaves the last good state on disk (instead of hanging)."""
     import taichi as ti
-    from taichi_dem import engine
+    from taichi_dem import engine, paths
 
     threads = ti.lang.impl.current_cfg().cpu_max_num_threads
     if threads == 1:
         pytest.skip("one Taichi thread: no CPU team")
     powder, steel = table1
     monkeypatch.setattr(engine, "team_threads", lambda: threads + 1)
-    monkeypatch.setattr(engine, "TEAM_SPIN_LIMIT", 200_000)
+    monkeypatch.setattr(paths, "TEAM_SPIN_LIMIT", 200_000)  # read by the team barrier
     sim = dense_cloud(powder, steel, "f64", seed=7)
     sim.cpu_serial, sim.backup_interval, sim.failure_dir = False, 10, str(tmp_path)
     with pytest.raises(td.SimulationError, match="cpu_team=False") as err:
