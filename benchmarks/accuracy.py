@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import math
 import time
-import traceback
 
 import numpy as np
 

@@ -51,7 +51,6 @@ def test_neighbour_list_matches_brute_force(table1, pair_list):
     sim.run(steps=1)
     e = sim._engine
     n = sim.n_particles
-    pos = e.x.to_numpy()[:n]
     rad = e.radius.to_numpy()[:n]
     L = np.array(sim.domain.size)
     cnt = e.nl.count.to_numpy()[:n]

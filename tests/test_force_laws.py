@@ -5,7 +5,6 @@ float64 path gives the same values as NumPy."""
 import math
 
 import numpy as np
-import pytest
 import taichi as ti
 
 from taichi_dem.forces.cohesion import coulomb_force, image_force, vdw_force

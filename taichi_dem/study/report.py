@@ -15,7 +15,12 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
+
+if TYPE_CHECKING:  # annotations only
+    import pandas as pd
+
+    from .rsm import RSMResults
 
 __all__ = ["md_table", "anova_markdown", "fit_markdown", "pareto_markdown", "study_markdown", "write_text"]
 
