@@ -2,12 +2,14 @@
 :class:`~taichi_dem.engine.Engine`; the fields are the Engine's).
 
 A rebuild carries each pair's contact history from its old list row to its new one
-(:meth:`Renumbering.remap_history`). Memory order: at every list build the slots are renumbered in cell order (the coloured list:
+(:meth:`Renumbering.remap_history`); in the half lists a pair may change rows between builds
+(its owner may become the other particle), so the partner's old row is searched too.
+
+Memory order: at every list build the slots are renumbered in cell order (the coloured list:
 slab by slab), so that the rows walked one after another and a particle's partners lie close in
-memory (:meth:`Engine.reorder`; ``order[slot]`` is the Simulation's index, which is what every
-host-side array uses). On the settled 10k bed this made a step 14 % (one thread) and 10 % (two)
-faster. In the half lists a pair may change rows between builds (its owner may become the other
-particle); :meth:`Engine.remap_history` looks in both rows.
+memory (:meth:`Renumbering.reorder`; ``order[slot]`` is the Simulation's index, which is what
+every host-side array uses). On the settled 10k bed this made a step 14 % (one thread) and 10 %
+(two) faster.
 """
 
 import numpy as np
