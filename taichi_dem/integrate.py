@@ -1,7 +1,7 @@
 """Kick, drift and sleeping of the particles: the part of :class:`~taichi_dem.engine.Engine`
 that advances the state (a mixin; the fields are the Engine's).
 
-Integration: velocity Verlet in its kick-drift (leapfrog) form. After a force evaluation at t
+Velocity Verlet in its kick-drift (leapfrog) form. After a force evaluation at t
 the velocity is kicked by a full dt (a half dt on the very first step) and the position
 drifted; forces are then evaluated once, so the contact history is advanced exactly once per
 step with the half-step velocity, i.e. by the displacement the positions really made (the

@@ -1,7 +1,7 @@
 """CPU paths: whole steps per launch, on one thread or as a team of all Taichi threads, and the
 chooser between them (mixed into :class:`~taichi_dem.engine.Engine`; the fields are the Engine's).
 
-CPU paths: a parallel loop costs ~0.1 ms to start (the thread pool's workers are woken). So on a
+A parallel loop costs ~0.1 ms to start (the thread pool's workers are woken). So on a
 CPU the parallel path is a *team* (:meth:`Engine.run_team`): one launch runs up to MAX_FUSED
 whole steps on all Taichi threads, which stay in the kernel and meet at spin barriers between
 the phases (~1 µs each); each worker keeps the same particles in every phase and step, so
