@@ -17,7 +17,8 @@ powder, so a single pair of runs says nothing about a 1 % effect. Reported per i
   of the run-to-run noise that any comparison has to beat;
 * the pass wall time with and without sleeping (mean ratio = the speed-up);
 * "seeds for ±1 %": how many seeds would narrow the 95 % interval to ±1 % at the scatter measured
-  (it fits inside ±1 % then only if the mean difference is near 0);
+  (it fits inside ±1 % then only if the mean difference is near 0); "seeds to fit ±1 % at this mean":
+  how many would fit it inside ±1 % if the mean difference stayed where it is (the planning figure);
 * with ``--chaos NM``: a third run per seed, without sleeping, in which the highest particle is shifted by
   NM nm at the start of the pass (``SpreadConfig.chaos_shift_nm``). The mean |difference| between it and
   the unshifted run is the chaos floor: how far two runs drift apart from a change far below any physical
@@ -234,15 +235,20 @@ def _paired(pairs, key):
     return dict(mean_a=float(a.mean()), mean_b=ref, sd_b=float(b.std(ddof=1)) if n > 1 else math.nan,
                 diff_pct=float(diff.mean()), ci_lo_pct=lo, ci_hi_pct=hi,
                 mean_abs_pct=float(np.abs(diff).mean()), verdict=verdict,
-                seeds_for_1pct=seeds_for(diff, 1.0))
+                seeds_for_1pct=seeds_for(diff, 1.0), seeds_to_fit_1pct=seeds_for(diff, 1.0, at_mean=True))
 
 
-def seeds_for(diff: np.ndarray, tol: float) -> float:
+def seeds_for(diff: np.ndarray, tol: float, at_mean: bool = False) -> float:
     """Seeds at which the 95 % interval of mean(diff) would be ±tol wide, at the scatter measured
-    (normal approximation): (1.96 sd / tol)². Whether it then fits inside ±tol depends on the mean."""
+    (normal approximation): (1.96 sd / tol)². Whether it then fits inside ±tol depends on the mean.
+    ``at_mean``: seeds at which the interval would fit inside ±tol if the mean stayed where it is,
+    (1.96 sd / (tol - |mean|))², infinite when |mean| >= tol."""
     if len(diff) < 2:
         return math.nan
-    return math.ceil((1.96 * float(diff.std(ddof=1)) / tol) ** 2)
+    room = tol - abs(float(diff.mean())) if at_mean else tol
+    if room <= 0:
+        return math.inf
+    return math.ceil((1.96 * float(diff.std(ddof=1)) / room) ** 2)
 
 
 def analyse(results: list[tuple]) -> tuple[list[dict], dict]:
@@ -264,7 +270,8 @@ def analyse(results: list[tuple]) -> tuple[list[dict], dict]:
             row.update(mean_sleep=p["mean_a"], mean_nosleep=p["mean_b"],
                        seed_spread_pct=100.0 * p["sd_b"] / p["mean_b"], diff_pct=p["diff_pct"],
                        ci_lo_pct=p["ci_lo_pct"], ci_hi_pct=p["ci_hi_pct"], abs_diff_pct=p["mean_abs_pct"],
-                       verdict=p["verdict"], seeds_for_1pct=p["seeds_for_1pct"])
+                       verdict=p["verdict"], seeds_for_1pct=p["seeds_for_1pct"],
+                       seeds_to_fit_1pct=p["seeds_to_fit_1pct"])
         if chaos:
             row["chaos_abs_pct"] = _paired(chaos, key)["mean_abs_pct"]
         rows.append(row)
@@ -281,7 +288,7 @@ COLUMNS = [("index", "index", "s"), ("seeds", "seeds", "d"), ("mean_sleep", "mea
            ("diff_pct", "paired diff %", "+.2f"), ("ci_lo_pct", "95% CI lo %", "+.2f"),
            ("ci_hi_pct", "95% CI hi %", "+.2f"), ("abs_diff_pct", "mean abs diff %", ".2f"),
            ("chaos_abs_pct", "chaos floor abs diff %", ".2f"), ("verdict", "verdict", "s"),
-           ("seeds_for_1pct", "seeds for ±1 %", ".0f")]
+           ("seeds_for_1pct", "seeds for ±1 %", ".0f"), ("seeds_to_fit_1pct", "seeds to fit ±1 % at this mean", ".0f")]
 
 
 def _first_seed(text: str, pool: list[dict], ensemble: str) -> int:

@@ -5,6 +5,7 @@ re-initialise Taichi between cases, which must not reset the session Taichi of t
 test-only settle (``--settle-scale``) is shared by the throughput and stress runs through one output folder.
 """
 import csv
+import math
 import os
 import subprocess
 import sys
@@ -128,6 +129,21 @@ def test_sleep_analysis_verdicts():
     assert timing["pairs"] == 8 and timing["speedup"] == pytest.approx(1.0)
     need = {r["index"]: r["seeds_for_1pct"] for r in rows_}
     assert need["density"] <= 2 and need["Ra"] <= 2 and need["coverage"] > 8
+    fit = {r["index"]: r["seeds_to_fit_1pct"] for r in rows_}
+    assert fit["Ra"] == math.inf  # a 5 % mean difference never fits inside ±1 %
+    assert need["density"] <= fit["density"] <= 2  # a 0.1 % mean leaves 0.9 % of room
+
+
+def test_seeds_to_fit_at_mean():
+    """(1.96 sd / (tol - |mean|))²: the room left inside ±1 % by a mean of 0.5 % is 0.5 %, so 4x the seeds
+    that narrow the interval to ±1 %; a mean of 1.1 % never fits."""
+    from benchmarks import sleep
+
+    diff = np.array([0.5 - 5.0, 0.5 + 5.0])  # mean 0.5 %, sd 5 sqrt(2) %
+    sd = float(diff.std(ddof=1))
+    assert sleep.seeds_for(diff, 1.0) == math.ceil((1.96 * sd) ** 2)
+    assert sleep.seeds_for(diff, 1.0, at_mean=True) == math.ceil((1.96 * sd / 0.5) ** 2)
+    assert sleep.seeds_for(diff + 0.6, 1.0, at_mean=True) == math.inf
 
 
 def test_sleep_pool_pairs_each_seed_once_within_one_tree(tmp_path):
