@@ -60,9 +60,9 @@ RANGES = {
 PAIR_LISTS = ("auto", "full", "half", "colored")
 CPU_PATHS = ("team", "serial", "auto")
 
-#: sleeping threshold (mm/s). `python -m benchmarks sleep`, 151 seeds pooled (benchmarks/RESULTS.md,
-#: sleep-pooled): the default pass 1.13x faster; coverage within 1 % of no sleeping, density +0.4 %
-#: (95 % interval -0.8..+1.6 %), below the 5.3 % seed-to-seed spread of a single run
+#: sleeping threshold (mm/s). `python -m benchmarks sleep`, 156 seeds pooled (benchmarks/RESULTS.md,
+#: sleep-pooled): the default pass 1.13x faster; coverage within 1 % of no sleeping, density +0.6 %
+#: (95 % interval -0.6..+1.7 %), below the 5.3 % seed-to-seed spread of a single run
 SLEEP_SPEED_MM_S = 0.2
 
 
