@@ -24,6 +24,15 @@ powder, so a single pair of runs says nothing about a 1 % effect. Reported per i
   the unshifted run is the chaos floor: how far two runs drift apart from a change far below any physical
   scale. If sleeping moves the indices no more than that, its effect is lost in the run's own chaos.
 
+A higher threshold (``--set sleep_speed_mm_s=V``) freezes more particles, earlier and faster, so its effect is
+larger and stands out of the chaos with fewer seeds. With ``--arms sleep`` only the sleeping arm runs, for
+seeds whose no-sleep run is already pooled (any threshold's ensemble of the same scene: the no-sleep runs are
+the same cases), and ``--dose`` tabulates every pooled threshold with its difference scaled linearly to the
+default threshold: a bound on the default's effect if the effect grows at least linearly with the threshold,
+which the scaled rows of two thresholds check. Runs from different source trees pair only when the pool shows
+the trees give the same bits (``tree_classes``: the same case re-run on both gave the same indices to the
+last digit); ``--check-trees K`` re-runs the no-sleep arm of K pooled seeds of every other tree for that.
+
 The verdict for each index is one of: "within 1 %" (the whole 95 % interval inside ±1 %), "differs" (the
 interval excludes 0 and leaves ±1 %), or "not resolved" (the interval still straddles ±1 %: more seeds).
 
@@ -67,6 +76,15 @@ def add_arguments(p: argparse.ArgumentParser):
                    help=f"ensemble CSV to append finished cases to and analyse over (the project's: {POOL.parent.name}/"
                         f"{POOL.name} under benchmarks/)")
     p.add_argument("--tree", default=None, help="source-tree label stored with pooled cases (default: git commit)")
+    p.add_argument("--arms", choices=("both", "sleep"), default="both",
+                   help="both: each seed with and without sleeping; sleep: the sleeping arm only, for seeds whose "
+                        "no-sleep run is pooled (--pool; another threshold's ensemble of the same scene counts)")
+    p.add_argument("--check-trees", type=int, default=0, metavar="K",
+                   help="also re-run the no-sleep arm of the K smallest pooled seeds of every other tree: where "
+                        "the bits agree, this tree's runs pair with that tree's (see tree_classes)")
+    p.add_argument("--dose", action="store_true",
+                   help="also tabulate every sleeping threshold pooled for this scene, each scaled linearly to "
+                        "the default threshold (with --record: into the same section)")
     p.add_argument("--collect", action="store_true",
                    help="run nothing: pool the cases already finished under --out and analyse")
     p.add_argument("--workers", type=int, default=None, help="local pool size (default: CPU count)")
@@ -186,29 +204,108 @@ def write_pool(path, rows: list[dict]) -> Path:
     return path
 
 
-def pooled_cases(rows: list[dict], ensemble: str) -> tuple[list[tuple], list[str]]:
-    """The ensemble's cases as ``analyse`` input, one per seed and arm: for each seed the first tree (in
-    file order) that holds both arms; its shifted run only from that tree too. Returns (cases, trees used)."""
-    by_seed: dict[int, dict[str, dict[str, dict]]] = {}
+def _case_id(r: dict) -> tuple:
+    """What makes two pooled rows the same case (their scene family given): seed and arm."""
+    return int(r["seed"]), float(r["sleep_speed_mm_s"]), float(r.get("chaos_shift_nm") or 0.0)
+
+
+def _same_bits(a: dict, b: dict) -> bool:
+    keys = [k for k, _ in INDICES] + ["n_particles"]
+    return all(a.get(k) == b.get(k) or (a.get(k) != a.get(k) and b.get(k) != b.get(k)) for k in keys)
+
+
+def tree_classes(rows: list[dict]) -> tuple[dict[str, str], list[tuple[str, str]]]:
+    """Trees that are shown to give the same bits: two trees are linked when they ran at least one
+    case of ``rows`` (one scene family) twice and every such re-run gave the same indices to the
+    last digit; linked trees form a class (named by its first tree in file order), and no class
+    holds two trees whose re-runs differ. Returns
+    ({tree: class}, [(tree, tree) pairs whose re-runs differ])."""
+    first: dict[tuple, dict[str, dict]] = {}
+    order: list[str] = []
     for r in rows:
-        if r["ensemble"] != ensemble:
-            continue
+        if r["tree"] not in order:
+            order.append(r["tree"])
+        first.setdefault(_case_id(r), {}).setdefault(r["tree"], r)
+    agree: dict[tuple[str, str], bool] = {}
+    for per_tree in first.values():
+        trees = list(per_tree)
+        for i, a in enumerate(trees):
+            for b in trees[i + 1:]:
+                pair = tuple(sorted((a, b)))
+                agree[pair] = agree.get(pair, True) and _same_bits(per_tree[a], per_tree[b])
+    parent = {t: t for t in order}
+
+    def root(t):
+        while parent[t] != t:
+            t = parent[t]
+        return t
+
+    bad = {pair for pair, same in agree.items() if not same}
+    for (a, b), same in agree.items():
+        ra, rb = sorted((root(a), root(b)), key=order.index)
+        members = lambda r: [t for t in order if root(t) == r]  # noqa: E731
+        if same and ra != rb and not any(tuple(sorted((x, y))) in bad for x in members(ra) for y in members(rb)):
+            parent[rb] = ra  # never joins trees whose re-runs differ, even through a third tree
+    return {t: root(t) for t in order}, sorted(pair for pair, same in agree.items() if not same)
+
+
+def pooled_cases(rows: list[dict], ensemble: str, reference=()) -> tuple[list[tuple], list[str]]:
+    """The ensemble's cases as ``analyse`` input, one per seed and arm. The sleeping arm comes from
+    ``ensemble``; the no-sleep (and shifted) arm from ``ensemble`` or any ``reference`` ensemble (the
+    same scene at another sleeping threshold: its no-sleep runs are the same cases). For each seed
+    both arms come from one tree class (``tree_classes``: trees shown to give the same bits; a tree
+    alone otherwise): the first class, in file order, that holds both; each arm its first run in that
+    class. Returns (cases, trees used)."""
+    keys = {ensemble, *reference}
+    family = [r for r in rows if r["ensemble"] in keys and (not r["sleeping"] or r["ensemble"] == ensemble)]
+    cls, _ = tree_classes(family)
+    by_seed: dict[int, dict[str, dict[str, dict]]] = {}
+    for r in family:
         arm = "shift" if r["shifted"] else ("on" if r["sleeping"] else "off")
-        by_seed.setdefault(int(r["seed"]), {}).setdefault(r["tree"], {}).setdefault(arm, r)
+        by_seed.setdefault(int(r["seed"]), {}).setdefault(cls[r["tree"]], {}).setdefault(arm, r)
     cases, trees = [], []
-    for seed, per_tree in sorted(by_seed.items()):
-        tree = next((t for t, arms in per_tree.items() if "on" in arms and "off" in arms), None)
-        if tree is None:
+    for seed, per_class in sorted(by_seed.items()):
+        c = next((c for c, arms in per_class.items() if "on" in arms and "off" in arms), None)
+        if c is None:
             continue
-        trees.append(tree)
-        for arm, r in per_tree[tree].items():
+        for arm, r in per_class[c].items():
+            trees.append(r["tree"])
             cases.append((seed, arm == "on", r, arm == "shift"))
     return cases, sorted(set(trees), key=trees.index)
 
 
-def next_seed(rows: list[dict], ensemble: str) -> int:
-    """One past the largest seed pooled for ``ensemble`` (0 for a new one)."""
-    return 1 + max((int(r["seed"]) for r in rows if r["ensemble"] == ensemble), default=-1)
+def sibling_ensembles(rows: list[dict], overrides: dict) -> dict[float, str]:
+    """{threshold: ensemble key} of every sleeping threshold pooled for this scene (``overrides`` with
+    only ``sleep_speed_mm_s`` changed)."""
+    keys = {r["ensemble"] for r in rows}
+    out = {}
+    for v in sorted({float(r["sleep_speed_mm_s"]) for r in rows if r["sleeping"]}):
+        k = ensemble_key(case_params(1, {**overrides, "sleep_speed_mm_s": v})[0])
+        if k in keys:
+            out[v] = k
+    return out
+
+
+def reference_seeds(rows: list[dict], keys) -> list[int]:
+    """Seeds with a pooled no-sleep, unshifted run in the ensembles ``keys``."""
+    return sorted({int(r["seed"]) for r in rows if r["ensemble"] in keys and not r["sleeping"] and not r["shifted"]})
+
+
+def check_seeds(rows: list[dict], keys, tree: str, per_tree: int) -> list[int]:
+    """The ``per_tree`` smallest seeds of each other tree's pooled no-sleep runs in ``keys``: re-run on
+    ``tree`` they show whether it gives the same bits (``tree_classes``)."""
+    by_tree: dict[str, list[int]] = {}
+    for r in rows:
+        if r["ensemble"] in keys and not r["sleeping"] and not r["shifted"] and r["tree"] != tree:
+            by_tree.setdefault(r["tree"], []).append(int(r["seed"]))
+    return sorted({s for seeds in by_tree.values() for s in sorted(set(seeds))[:per_tree]})
+
+
+def next_seed(rows: list[dict], ensemble: str, sleeping_only: bool = False) -> int:
+    """One past the largest seed pooled for ``ensemble`` (0 for a new one); ``sleeping_only``: of its
+    sleeping runs only."""
+    return 1 + max((int(r["seed"]) for r in rows if r["ensemble"] == ensemble
+                    and (r["sleeping"] or not sleeping_only)), default=-1)
 
 
 def t95(dof: int) -> float:
@@ -291,9 +388,42 @@ COLUMNS = [("index", "index", "s"), ("seeds", "seeds", "d"), ("mean_sleep", "mea
            ("seeds_for_1pct", "seeds for ±1 %", ".0f"), ("seeds_to_fit_1pct", "seeds to fit ±1 % at this mean", ".0f")]
 
 
-def _first_seed(text: str, pool: list[dict], ensemble: str) -> int:
+DOSE_COLUMNS = [("threshold", "threshold mm/s", ".3g"), ("index", "index", "s"), ("seeds", "seeds", "d"),
+                ("diff_pct", "paired diff %", "+.2f"), ("ci_lo_pct", "95% CI lo %", "+.2f"),
+                ("ci_hi_pct", "95% CI hi %", "+.2f"), ("scaled_pct", "scaled diff %", "+.3f"),
+                ("scaled_lo_pct", "scaled CI lo %", "+.3f"), ("scaled_hi_pct", "scaled CI hi %", "+.3f"),
+                ("speedup", "pass speed-up", ".2f")]
+
+DOSE_TEXT = """Every sleeping threshold pooled for this scene, each against the same no-sleep runs (paired by
+seed). "Scaled" multiplies the difference and its interval by (default threshold / threshold): what the
+effect at the default would be if it grew linearly with the threshold. A higher threshold freezes more
+particles, earlier and at higher speeds, so its effect is larger and stands out of the chaos with fewer
+seeds; the scaled interval is narrower by the same factor. It is a bound on the default's effect only if
+the effect grows at least linearly with the threshold: the scaled rows of two thresholds agreeing is the
+check of that."""
+
+
+def dose_table(rows: list[dict], siblings: dict[float, str], v_ref: float) -> list[dict]:
+    """One row per (threshold, index) over the pooled thresholds ``siblings`` ({mm/s: ensemble}): the
+    paired difference and its 95 % interval, and both scaled by v_ref / threshold."""
+    out = []
+    for v, key in sorted(siblings.items()):
+        cases, _ = pooled_cases(rows, key, reference=siblings.values())
+        per_index, timing = analyse(cases)
+        if timing["pairs"] < 2:
+            continue
+        f = v_ref / v
+        for r in per_index:
+            out.append(dict(threshold=v, index=r["index"], seeds=r["seeds"], diff_pct=r["diff_pct"],
+                            ci_lo_pct=r["ci_lo_pct"], ci_hi_pct=r["ci_hi_pct"], scaled_pct=f * r["diff_pct"],
+                            scaled_lo_pct=f * r["ci_lo_pct"], scaled_hi_pct=f * r["ci_hi_pct"],
+                            speedup=timing["speedup"]))
+    return out
+
+
+def _first_seed(text: str, pool: list[dict], ensemble: str, sleeping_only: bool = False) -> int:
     if str(text).strip().lower() == "auto":
-        return next_seed(pool, ensemble)
+        return next_seed(pool, ensemble, sleeping_only)
     try:
         k = int(text)
     except ValueError:
@@ -317,17 +447,34 @@ def _collect(params: list[dict], store_dir) -> list:
 
 
 def run(args, argv=None) -> int:
+    from taichi_dem.scenes.spreading import SLEEP_SPEED_MM_S
     from taichi_dem.study import runner
 
     overrides = parse_overrides(args.set)
     pool = read_pool(args.pool) if args.pool else []
     ensemble = ensemble_key(case_params(1, overrides)[0])
-    first = _first_seed(args.first_seed, pool, ensemble)
-    params = case_params(args.seeds, overrides, args.chaos, args.chaos_seeds, first_seed=first)
+    siblings = {**sibling_ensembles(pool, overrides), case_params(1, overrides)[0]["sleep_speed_mm_s"]: ensemble}
+    tree = args.tree or tree_id()
+    first = _first_seed(args.first_seed, pool, ensemble, sleeping_only=args.arms == "sleep")
+    if (args.arms == "sleep" or args.dose or args.check_trees) and not args.pool:
+        raise common.ArgumentError("--arms sleep, --dose and --check-trees: need --pool (the pooled runs)")
+    if args.arms == "sleep":
+        seeds = [s for s in reference_seeds(pool, siblings.values()) if s >= first][:args.seeds]
+        if args.chaos > 0:
+            raise common.ArgumentError("--arms sleep: --chaos needs the no-sleep arm; use --arms both")
+        params = [case_params(1, overrides, first_seed=s)[0] for s in seeds]
+        label = f"{len(seeds)} pooled seeds from {first}, sleeping only"
+    else:
+        params = case_params(args.seeds, overrides, args.chaos, args.chaos_seeds, first_seed=first)
+        label = (f"seeds {first}..{first + args.seeds - 1} x sleeping on/off"
+                 f"{' / shifted' if args.chaos > 0 else ''}")
+    if args.check_trees > 0:
+        checks = check_seeds(pool, siblings.values(), tree, args.check_trees)
+        params = [case_params(1, overrides, first_seed=s)[1] for s in checks] + params
+        label += f"; no-sleep re-runs of seeds {checks} to check this tree's bits"
     workers = args.workers or max(1, os.cpu_count() or 1)
     est = CASE_S * math.ceil(len(params) / workers)
-    print(f"sleep: {len(params)} spreading cases (seeds {first}..{first + args.seeds - 1} x sleeping on/off"
-          f"{' / shifted' if args.chaos > 0 else ''}), {workers} workers; "
+    print(f"sleep: {len(params)} spreading cases ({label}), {workers} workers; "
           f"{'collecting finished cases only' if args.collect else f'expected duration ~{common.hms(est)}'}"
           f"{f'; ensemble {ensemble}, {len(pool)} cases pooled in {args.pool}' if args.pool else ''}")
     if args.dry_run:
@@ -351,16 +498,22 @@ def run(args, argv=None) -> int:
     print(f"CSV: {common.write_csv(out / 'sleep_cases.csv', csv_rows)}")
     source = "Per-case values: `benchmarks/out/sleep_cases.csv`."
     if args.pool:
-        tree = args.tree or tree_id()
         merged = merge_pool(pool, [pool_row(ensemble, tree, c.params, c.result) for c in cases if c.result is not None])
         write_pool(args.pool, merged)
-        done, trees = pooled_cases(merged, ensemble)
+        done, trees = pooled_cases(merged, ensemble, reference=siblings.values())
+        classes, conflicts = tree_classes([r for r in merged if r["ensemble"] in siblings.values()])
+        linked = [t for t in classes if classes[t] == classes.get(tree) and t != tree]
+        print(f"tree {tree}: same bits as {', '.join(linked) or 'no other tree (yet)'}"
+              f"{f'; re-runs differ between trees {conflicts}' if conflicts else ''}")
         print(f"pool: {len(merged) - len(pool)} cases added to {args.pool} ({len(merged)} in all); "
               f"analysing the ensemble's {len({d[0] for d in done})} paired seeds from trees {', '.join(trees)}")
         source = (f"Pooled over the ensemble's paired seeds in `{_repo_path(args.pool)}` (ensemble {ensemble}; "
                   f"trees {', '.join(trees)}).")
     rows, timing = analyse(done)
     common.print_table(rows, COLUMNS, "Sleeping on/off, paired by seed")
+    dose = dose_table(merged, siblings, SLEEP_SPEED_MM_S) if args.dose else []
+    if dose:
+        common.print_table(dose, DOSE_COLUMNS, f"Every threshold, scaled to {SLEEP_SPEED_MM_S} mm/s")
     print(f"pass wall time: sleeping {timing['pass_s_sleep']:.1f} s, without {timing['pass_s_nosleep']:.1f} s "
           f"(speed-up {timing['speedup']:.2f}x over {timing['pairs']} seeds)")
     print(f"done in {common.hms(time.perf_counter() - t0)}")
@@ -370,6 +523,8 @@ def run(args, argv=None) -> int:
                 f"{timing['pass_s_sleep']:.1f} s with sleeping, "
                 f"{timing['pass_s_nosleep']:.1f} s without, speed-up {timing['speedup']:.2f}x "
                 f"(mean over {timing['pairs']} seeds). {source}"]
+        if dose:
+            body += ["", DOSE_TEXT, "", common.markdown_table(dose, DOSE_COLUMNS)]
         p = common.update_results(args.section or NAME, "Sleeping on and off (default spreading case)",
                                   "\n".join(body), info, common.command_line(NAME, argv), args.results)
         print(f"recorded in {p}")

@@ -178,6 +178,56 @@ def test_sleep_pool_pairs_each_seed_once_within_one_tree(tmp_path):
     assert rows_a[0]["diff_pct"] == pytest.approx(100 * 2.0 / 300.0 / 1.0) and timing["pairs"] == 2
 
 
+def _pool_row(ens, tree, seed, v, d=300.0, n=900):
+    from benchmarks import sleep
+
+    m = {"apparent_density_kg_m3": d, "density_std_kg_m3": 30.0, "roughness_um": 31.0, "coverage": 0.96,
+         "pass_wall_time_s": 60.0 - 10.0 * v, "n_particles": n}
+    return sleep.pool_row(ens, tree, {"seed": seed, "sleep_speed_mm_s": v}, m)
+
+
+def test_sleep_tree_classes_link_trees_only_by_identical_reruns():
+    """Two trees are one class when every case both ran gave the same bits; one differing re-run keeps
+    them apart, and a tree with no re-run stays alone."""
+    from benchmarks import sleep
+
+    rows_ = [_pool_row("E", "A", 0, 0.0), _pool_row("E", "A", 1, 0.0, 310.0), _pool_row("E", "B", 0, 0.0),
+             _pool_row("E", "C", 1, 0.0, 310.0), _pool_row("E", "C", 2, 0.0), _pool_row("E", "D", 1, 0.0, 311.0),
+             _pool_row("E", "D", 0, 0.0), _pool_row("E", "F", 5, 0.0)]
+    cls, conflicts = sleep.tree_classes(rows_)
+    assert cls == {"A": "A", "B": "A", "C": "A", "D": "D", "F": "F"}
+    assert conflicts == [("A", "D"), ("C", "D")]  # D agrees with A on seed 0 but not on seed 1
+    assert sleep.tree_classes([_pool_row("E", "A", 0, 0.0), _pool_row("E", "B", 0, 0.0, n=901)])[1] == [("A", "B")]
+
+
+def test_sleep_other_threshold_pairs_with_pooled_no_sleep_runs_of_a_linked_tree():
+    """--arms sleep: a second threshold (ensemble H) run on tree T pairs with the no-sleep runs of
+    threshold 0.2's ensemble (G) from tree A once a re-run on T matched A's bits, and not before;
+    the dose table scales each difference by 0.2 / threshold."""
+    from benchmarks import sleep
+
+    base = [_pool_row("G", "A", s, v, 300.0 + s + (3.0 * v if v else 0.0)) for s in range(4) for v in (0.2, 0.0)]
+    high = [_pool_row("H", "T", s, 2.0, 300.0 + s + 6.0 + 0.5 * (s % 2)) for s in range(4)]
+    cases, trees = sleep.pooled_cases(base + high, "H", reference=("G", "H"))
+    assert cases == [] and trees == []  # T not shown to give A's bits
+    check = _pool_row("H", "T", 0, 0.0, 300.0)
+    cases, trees = sleep.pooled_cases(base + high + [check], "H", reference=("G", "H"))
+    assert trees == ["A", "T"] and sorted((s, on) for s, on, _, _ in cases) == [(s, on) for s in range(4)
+                                                                               for on in (False, True)]
+    assert sleep.pooled_cases(base + high + [check], "G", reference=("G", "H"))[1] == ["A"]
+    assert sleep.check_seeds(base + high, ("G", "H"), "T", 1) == [0]
+    assert sleep.reference_seeds(base, ("G",)) == [0, 1, 2, 3]
+    assert sleep.next_seed(base + high + [check], "H", sleeping_only=True) == 4
+    dose = {(r["threshold"], r["index"]): r for r in sleep.dose_table(base + high + [check], {0.2: "G", 2.0: "H"},
+                                                                          0.2)}
+    lo = dose[(0.2, "density")]
+    assert lo["seeds"] == 4 and lo["scaled_pct"] == pytest.approx(lo["diff_pct"])
+    hi = dose[(2.0, "density")]
+    assert hi["scaled_pct"] == pytest.approx(hi["diff_pct"] / 10) and hi["scaled_lo_pct"] == pytest.approx(
+        hi["ci_lo_pct"] / 10)
+    assert hi["diff_pct"] == pytest.approx(100 * 6.25 / 301.5) and hi["speedup"] == pytest.approx(60.0 / 40.0)
+
+
 def test_sleep_ensemble_key_ignores_seed_arm_and_how_a_case_runs():
     from benchmarks import sleep
 
