@@ -392,7 +392,7 @@ DOSE_COLUMNS = [("threshold", "threshold mm/s", ".3g"), ("index", "index", "s"),
                 ("diff_pct", "paired diff %", "+.2f"), ("ci_lo_pct", "95% CI lo %", "+.2f"),
                 ("ci_hi_pct", "95% CI hi %", "+.2f"), ("scaled_pct", "scaled diff %", "+.3f"),
                 ("scaled_lo_pct", "scaled CI lo %", "+.3f"), ("scaled_hi_pct", "scaled CI hi %", "+.3f"),
-                ("speedup", "pass speed-up", ".2f")]
+                ("speedup", "pass speed-up", ".2f"), ("timed", "seeds timed", "d")]
 
 DOSE_TEXT = """Every sleeping threshold pooled for this scene, each against the same no-sleep runs (paired by
 seed). "Scaled" multiplies the difference and its interval by (default threshold / threshold): what the
@@ -400,7 +400,7 @@ effect at the default would be if it grew linearly with the threshold. A higher 
 particles, earlier and at higher speeds, so its effect is larger and stands out of the chaos with fewer
 seeds; the scaled interval is narrower by the same factor. It is a bound on the default's effect only if
 the effect grows at least linearly with the threshold: the scaled rows of two thresholds agreeing is the
-check of that."""
+check of that. The pass speed-up counts only seeds whose two arms ran in one session ("seeds timed")."""
 
 
 def dose_table(rows: list[dict], siblings: dict[float, str], v_ref: float) -> list[dict]:
@@ -413,12 +413,28 @@ def dose_table(rows: list[dict], siblings: dict[float, str], v_ref: float) -> li
         if timing["pairs"] < 2:
             continue
         f = v_ref / v
+        speedup, timed = _same_tree_speedup(cases, rows, siblings.values())
         for r in per_index:
             out.append(dict(threshold=v, index=r["index"], seeds=r["seeds"], diff_pct=r["diff_pct"],
                             ci_lo_pct=r["ci_lo_pct"], ci_hi_pct=r["ci_hi_pct"], scaled_pct=f * r["diff_pct"],
                             scaled_lo_pct=f * r["ci_lo_pct"], scaled_hi_pct=f * r["ci_hi_pct"],
-                            speedup=timing["speedup"]))
+                            speedup=speedup, timed=timed))
     return out
+
+
+def _same_tree_speedup(cases: list[tuple], rows: list[dict], keys) -> tuple[float, int]:
+    """Mean no-sleep / mean sleeping pass time over the paired seeds whose sleeping run has a no-sleep
+    run of the same tree in ``rows`` (ensembles ``keys``): one session, one machine (pass times of
+    different sessions do not compare). Returns (speed-up, seeds timed)."""
+    off = {}
+    for r in rows:
+        if r["ensemble"] in keys and not r["sleeping"] and not r["shifted"]:
+            off.setdefault((int(r["seed"]), r["tree"]), r)
+    same = [(r, off[(seed, r["tree"])]) for seed, on, r, shifted in cases if on and (seed, r["tree"]) in off]
+    if not same:
+        return math.nan, 0
+    return (float(np.mean([b["pass_wall_time_s"] for _, b in same]))
+            / float(np.mean([a["pass_wall_time_s"] for a, _ in same])), len(same))
 
 
 def _first_seed(text: str, pool: list[dict], ensemble: str, sleeping_only: bool = False) -> int:
