@@ -413,28 +413,29 @@ def dose_table(rows: list[dict], siblings: dict[float, str], v_ref: float) -> li
         if timing["pairs"] < 2:
             continue
         f = v_ref / v
-        speedup, timed = _same_tree_speedup(cases, rows, siblings.values())
+        timed = _same_tree_speedup(cases, rows, siblings.values())
         for r in per_index:
             out.append(dict(threshold=v, index=r["index"], seeds=r["seeds"], diff_pct=r["diff_pct"],
                             ci_lo_pct=r["ci_lo_pct"], ci_hi_pct=r["ci_hi_pct"], scaled_pct=f * r["diff_pct"],
                             scaled_lo_pct=f * r["ci_lo_pct"], scaled_hi_pct=f * r["ci_hi_pct"],
-                            speedup=speedup, timed=timed))
+                            speedup=timed["speedup"], timed=timed["pairs"]))
     return out
 
 
 def _same_tree_speedup(cases: list[tuple], rows: list[dict], keys) -> tuple[float, int]:
     """Mean no-sleep / mean sleeping pass time over the paired seeds whose sleeping run has a no-sleep
     run of the same tree in ``rows`` (ensembles ``keys``): one session, one machine (pass times of
-    different sessions do not compare). Returns (speed-up, seeds timed)."""
+    different sessions do not compare): mean pass times, their ratio and how many seeds (``pairs``)."""
     off = {}
     for r in rows:
         if r["ensemble"] in keys and not r["sleeping"] and not r["shifted"]:
             off.setdefault((int(r["seed"]), r["tree"]), r)
     same = [(r, off[(seed, r["tree"])]) for seed, on, r, shifted in cases if on and (seed, r["tree"]) in off]
     if not same:
-        return math.nan, 0
-    return (float(np.mean([b["pass_wall_time_s"] for _, b in same]))
-            / float(np.mean([a["pass_wall_time_s"] for a, _ in same])), len(same))
+        return dict(pass_s_sleep=math.nan, pass_s_nosleep=math.nan, speedup=math.nan, pairs=0)
+    t_on = float(np.mean([a["pass_wall_time_s"] for a, _ in same]))
+    t_off = float(np.mean([b["pass_wall_time_s"] for _, b in same]))
+    return dict(pass_s_sleep=t_on, pass_s_nosleep=t_off, speedup=t_off / t_on, pairs=len(same))
 
 
 def _first_seed(text: str, pool: list[dict], ensemble: str, sleeping_only: bool = False) -> int:
@@ -526,19 +527,22 @@ def run(args, argv=None) -> int:
         source = (f"Pooled over the ensemble's paired seeds in `{_repo_path(args.pool)}` (ensemble {ensemble}; "
                   f"trees {', '.join(trees)}).")
     rows, timing = analyse(done)
+    if args.pool:  # pass times compare within one session only
+        timing.update(_same_tree_speedup(done, merged, siblings.values()))
+    timed_how = " whose two arms ran in one session" if args.pool else ""
     common.print_table(rows, COLUMNS, "Sleeping on/off, paired by seed")
     dose = dose_table(merged, siblings, SLEEP_SPEED_MM_S) if args.dose else []
     if dose:
         common.print_table(dose, DOSE_COLUMNS, f"Every threshold, scaled to {SLEEP_SPEED_MM_S} mm/s")
     print(f"pass wall time: sleeping {timing['pass_s_sleep']:.1f} s, without {timing['pass_s_nosleep']:.1f} s "
-          f"(speed-up {timing['speedup']:.2f}x over {timing['pairs']} seeds)")
+          f"(speed-up {timing['speedup']:.2f}x over {timing['pairs']} seeds{timed_how})")
     print(f"done in {common.hms(time.perf_counter() - t0)}")
     if args.record:
         body = [__doc__.split("\n\n")[1].replace("``", "`"), "", common.markdown_table(rows, COLUMNS), "",
                 f"Pass wall time ({workers} one-thread workers on {os.cpu_count()} cores): "
                 f"{timing['pass_s_sleep']:.1f} s with sleeping, "
                 f"{timing['pass_s_nosleep']:.1f} s without, speed-up {timing['speedup']:.2f}x "
-                f"(mean over {timing['pairs']} seeds). {source}"]
+                f"(mean over {timing['pairs']} seeds{timed_how}). {source}"]
         if dose:
             body += ["", DOSE_TEXT, "", common.markdown_table(dose, DOSE_COLUMNS)]
         p = common.update_results(args.section or NAME, "Sleeping on and off (default spreading case)",
