@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import os
 import time as _time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,11 +81,20 @@ class Sleep:
     the sleeper, so a woken particle carries the static friction it slept with (every pair
     list: the full list's woken row takes its partner's newer copy,
     :meth:`~taichi_dem.engine.Engine.handoff_springs`).
+    Keep ``speed`` below |g| × ``steps`` × dt (:meth:`free_fall_fraction` < 1): a particle that
+    starts from rest then passes ``speed`` before it has been calm for ``steps`` steps, so only one
+    held up by its contacts (net acceleration under that fraction of g) can fall asleep, never one
+    in free fall; above it, a particle let go in mid-air can sleep there (``Simulation.run`` warns).
     The spreading case's values and their effect on the indices are in benchmarks/RESULTS.md."""
 
     speed: float = 2e-4
     steps: int = 2000
     wake_distance: float = 50e-6
+
+    def free_fall_fraction(self, dt: float, gravity: float = 9.81) -> float:
+        """speed / (|g| steps dt): the net acceleration, in units of |g|, below which a particle
+        starting from rest stays slower than ``speed`` for ``steps`` steps and falls asleep."""
+        return self.speed / (abs(gravity) * self.steps * dt) if gravity else math.inf
 
 
 class Simulation:
@@ -140,6 +150,7 @@ class Simulation:
         if sleep is not None and not isinstance(sleep, Sleep):
             raise ValueError("Simulation: sleep must be None or a taichi_dem.simulation.Sleep")
         self.sleep = sleep
+        self._sleep_checked = False  # Sleep.free_fall_fraction checked at the first run
         if pair_list not in PAIR_LISTS:
             raise ValueError(f"Simulation: pair_list must be one of {', '.join(map(repr, PAIR_LISTS))}, "
                              f"got {pair_list!r}")
@@ -428,6 +439,14 @@ class Simulation:
         steps = int(steps)
         if steps < 0:
             raise ValueError(f"run: steps must be >= 0, got {steps}")
+        if self.sleep is not None and not self._sleep_checked and steps > 0:
+            self._sleep_checked = True
+            ff = self.sleep.free_fall_fraction(dt, float(np.linalg.norm(self.gravity)))
+            if ff >= 1.0:
+                warnings.warn(f"Sleep(speed={self.sleep.speed:.3g} m/s, steps={self.sleep.steps}): a particle in "
+                              f"free fall stays under that speed for {self.sleep.steps} steps of {dt:.3g} s and can "
+                              f"fall asleep in mid-air (speed / (|g| steps dt) = {ff:.3g}, keep it < 1: lower speed "
+                              f"or raise steps)", RuntimeWarning, stacklevel=2)
         t_wall = _time.perf_counter()
         try:
             self._ensure_ready()

@@ -42,6 +42,38 @@ def test_resting_sphere_sleeps_and_is_woken_by_an_impact(table1):
     assert abs(sim.state()["position"][0, 2] - z_sleep) > 1e-10  # integrated again after the impact
 
 
+def _free_fall_sim(powder, steel, fraction):
+    """One sphere let go from rest in mid-air, far from any wall, with Sleep(steps=500) at
+    ``fraction`` x |g| 500 dt."""
+    sim = td.Simulation(domain=td.Box(lo=(-6 * R, -6 * R, 0), hi=(6 * R, 6 * R, 40 * R)),
+                        model=model_for(powder, steel), backup_interval=0)
+    sim.add_particles(position=[[0, 0, 20 * R]], radius=R, material=powder)
+    dt = sim.dt
+    sim = td.Simulation(domain=sim.domain, model=sim.model, backup_interval=0, dt=dt,
+                        sleep=Sleep(speed=fraction * 9.81 * 500 * dt, steps=500))
+    sim.add_particles(position=[[0, 0, 20 * R]], radius=R, material=powder)
+    assert sim.sleep.free_fall_fraction(dt) == pytest.approx(fraction)
+    return sim
+
+
+def test_free_fall_sleeps_only_above_the_documented_threshold(table1, recwarn):
+    """Sleep.free_fall_fraction: below 1 a sphere falling freely from rest passes the sleep speed
+    before it has been calm for ``steps`` steps and never sleeps; above 1 it falls asleep in mid-air
+    (and hangs there), which Simulation.run warns about."""
+    powder, steel = table1
+    sim = _free_fall_sim(powder, steel, 0.5)
+    sim.run(steps=2000)
+    assert sim.n_asleep() == 0 and sim.state()["velocity"][0, 2] == pytest.approx(-9.81 * 2000 * sim.dt, rel=1e-6)
+    assert not [w for w in recwarn if "free fall" in str(w.message)]
+    sim = _free_fall_sim(powder, steel, 2.0)
+    with pytest.warns(RuntimeWarning, match="fall asleep in mid-air"):
+        sim.run(steps=600)
+    assert sim.n_asleep() == 1
+    z = sim.state()["position"][0, 2]
+    sim.run(steps=1000)
+    assert sim.state()["position"][0, 2] == z  # hangs in mid-air: what the rule exists to prevent
+
+
 @pytest.mark.parametrize("pair_list,cpu_serial", [("full", None), ("half", None), ("colored", None),
                                                   ("full", False), ("colored", False)])
 def test_sleeper_is_woken_by_an_arriving_neighbour(table1, pair_list, cpu_serial):
