@@ -392,15 +392,19 @@ DOSE_COLUMNS = [("threshold", "threshold mm/s", ".3g"), ("index", "index", "s"),
                 ("diff_pct", "paired diff %", "+.2f"), ("ci_lo_pct", "95% CI lo %", "+.2f"),
                 ("ci_hi_pct", "95% CI hi %", "+.2f"), ("scaled_pct", "scaled diff %", "+.3f"),
                 ("scaled_lo_pct", "scaled CI lo %", "+.3f"), ("scaled_hi_pct", "scaled CI hi %", "+.3f"),
-                ("speedup", "pass speed-up", ".2f"), ("timed", "seeds timed", "d")]
+                ("bound_pct", "bound %", ".3f"), ("speedup", "pass speed-up", ".2f"),
+                ("timed", "runs timed", "s")]
 
 DOSE_TEXT = """Every sleeping threshold pooled for this scene, each against the same no-sleep runs (paired by
 seed). "Scaled" multiplies the difference and its interval by (default threshold / threshold): what the
 effect at the default would be if it grew linearly with the threshold. A higher threshold freezes more
 particles, earlier and at higher speeds, so its effect is larger and stands out of the chaos with fewer
 seeds; the scaled interval is narrower by the same factor. It is a bound on the default's effect only if
-the effect grows at least linearly with the threshold: the scaled rows of two thresholds agreeing is the
-check of that. The pass speed-up counts only seeds whose two arms ran in one session ("seeds timed")."""
+|effect| / threshold does not fall as the threshold grows (the effect grows at least linearly): then
+|effect at the default| <= (default / threshold) x |effect at the threshold|, and "bound" is that with the
+far end of the 95 % interval. Two thresholds whose scaled rows agree (or where the lower one's is smaller)
+are the check of that. The pass speed-up compares runs of one session only (one tree, one machine state):
+the mean pass time of that session's no-sleep runs over its sleeping runs ("runs timed": sleeping / not)."""
 
 
 def dose_table(rows: list[dict], siblings: dict[float, str], v_ref: float) -> list[dict]:
@@ -418,24 +422,25 @@ def dose_table(rows: list[dict], siblings: dict[float, str], v_ref: float) -> li
             out.append(dict(threshold=v, index=r["index"], seeds=r["seeds"], diff_pct=r["diff_pct"],
                             ci_lo_pct=r["ci_lo_pct"], ci_hi_pct=r["ci_hi_pct"], scaled_pct=f * r["diff_pct"],
                             scaled_lo_pct=f * r["ci_lo_pct"], scaled_hi_pct=f * r["ci_hi_pct"],
-                            speedup=timed["speedup"], timed=timed["pairs"]))
+                            speedup=timed["speedup"], timed=f"{timed['pairs']}/{timed['runs_off']}",
+                            bound_pct=f * max(abs(r["ci_lo_pct"]), abs(r["ci_hi_pct"]))))
     return out
 
 
-def _same_tree_speedup(cases: list[tuple], rows: list[dict], keys) -> tuple[float, int]:
-    """Mean no-sleep / mean sleeping pass time over the paired seeds whose sleeping run has a no-sleep
-    run of the same tree in ``rows`` (ensembles ``keys``): one session, one machine (pass times of
-    different sessions do not compare): mean pass times, their ratio and how many seeds (``pairs``)."""
-    off = {}
-    for r in rows:
-        if r["ensemble"] in keys and not r["sleeping"] and not r["shifted"]:
-            off.setdefault((int(r["seed"]), r["tree"]), r)
-    same = [(r, off[(seed, r["tree"])]) for seed, on, r, shifted in cases if on and (seed, r["tree"]) in off]
-    if not same:
-        return dict(pass_s_sleep=math.nan, pass_s_nosleep=math.nan, speedup=math.nan, pairs=0)
-    t_on = float(np.mean([a["pass_wall_time_s"] for a, _ in same]))
-    t_off = float(np.mean([b["pass_wall_time_s"] for _, b in same]))
-    return dict(pass_s_sleep=t_on, pass_s_nosleep=t_off, speedup=t_off / t_on, pairs=len(same))
+def _same_tree_speedup(cases: list[tuple], rows: list[dict], keys) -> dict:
+    """Pass times compare within one session (one tree, one machine state) only: the mean pass time
+    of the no-sleep runs in ``rows`` (ensembles ``keys``, any seed) over that of the sleeping runs in
+    ``cases``, both from the trees that hold runs of both arms. Returns the two means, their ratio
+    and the number of runs of each (``pairs``: the sleeping runs)."""
+    on = [r for _, sleeping, r, shifted in cases if sleeping and not shifted]
+    off = [r for r in rows if r["ensemble"] in keys and not r["sleeping"] and not r["shifted"]]
+    both = {r["tree"] for r in on} & {r["tree"] for r in off}
+    t_on = [r["pass_wall_time_s"] for r in on if r["tree"] in both]
+    t_off = [r["pass_wall_time_s"] for r in off if r["tree"] in both]
+    if not t_on or not t_off:
+        return dict(pass_s_sleep=math.nan, pass_s_nosleep=math.nan, speedup=math.nan, pairs=0, runs_off=0)
+    return dict(pass_s_sleep=float(np.mean(t_on)), pass_s_nosleep=float(np.mean(t_off)),
+                speedup=float(np.mean(t_off) / np.mean(t_on)), pairs=len(t_on), runs_off=len(t_off))
 
 
 def _first_seed(text: str, pool: list[dict], ensemble: str, sleeping_only: bool = False) -> int:
@@ -529,20 +534,21 @@ def run(args, argv=None) -> int:
     rows, timing = analyse(done)
     if args.pool:  # pass times compare within one session only
         timing.update(_same_tree_speedup(done, merged, siblings.values()))
-    timed_how = " whose two arms ran in one session" if args.pool else ""
+    timed_how = (f" with sleeping, against {timing.get('runs_off')} without, of the sessions that ran both"
+                 if args.pool else "")
     common.print_table(rows, COLUMNS, "Sleeping on/off, paired by seed")
     dose = dose_table(merged, siblings, SLEEP_SPEED_MM_S) if args.dose else []
     if dose:
         common.print_table(dose, DOSE_COLUMNS, f"Every threshold, scaled to {SLEEP_SPEED_MM_S} mm/s")
     print(f"pass wall time: sleeping {timing['pass_s_sleep']:.1f} s, without {timing['pass_s_nosleep']:.1f} s "
-          f"(speed-up {timing['speedup']:.2f}x over {timing['pairs']} seeds{timed_how})")
+          f"(speed-up {timing['speedup']:.2f}x over {timing['pairs']} runs{timed_how})")
     print(f"done in {common.hms(time.perf_counter() - t0)}")
     if args.record:
         body = [__doc__.split("\n\n")[1].replace("``", "`"), "", common.markdown_table(rows, COLUMNS), "",
                 f"Pass wall time ({workers} one-thread workers on {os.cpu_count()} cores): "
                 f"{timing['pass_s_sleep']:.1f} s with sleeping, "
                 f"{timing['pass_s_nosleep']:.1f} s without, speed-up {timing['speedup']:.2f}x "
-                f"(mean over {timing['pairs']} seeds{timed_how}). {source}"]
+                f"(mean over {timing['pairs']} {'runs' if args.pool else 'seeds'}{timed_how}). {source}"]
         if dose:
             body += ["", DOSE_TEXT, "", common.markdown_table(dose, DOSE_COLUMNS)]
         p = common.update_results(args.section or NAME, "Sleeping on and off (default spreading case)",

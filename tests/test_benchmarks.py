@@ -225,8 +225,9 @@ def test_sleep_other_threshold_pairs_with_pooled_no_sleep_runs_of_a_linked_tree(
     hi = dose[(2.0, "density")]
     assert hi["scaled_pct"] == pytest.approx(hi["diff_pct"] / 10) and hi["scaled_lo_pct"] == pytest.approx(
         hi["ci_lo_pct"] / 10)
-    assert hi["diff_pct"] == pytest.approx(100 * 6.25 / 301.5) and hi["timed"] == 1
-    assert hi["speedup"] == pytest.approx(60.0 / 40.0)  # seed 0 only: its arms ran on one tree
+    assert hi["diff_pct"] == pytest.approx(100 * 6.25 / 301.5) and hi["timed"] == "4/1"
+    assert hi["speedup"] == pytest.approx(60.0 / 40.0)  # T's runs only: A's ran in another session
+    assert hi["bound_pct"] == pytest.approx(max(abs(hi["scaled_lo_pct"]), abs(hi["scaled_hi_pct"])))
 
 
 def test_sleep_ensemble_key_ignores_seed_arm_and_how_a_case_runs():
