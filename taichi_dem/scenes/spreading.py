@@ -60,9 +60,10 @@ RANGES = {
 PAIR_LISTS = ("auto", "full", "half", "colored")
 CPU_PATHS = ("team", "serial", "auto")
 
-#: sleeping threshold (mm/s). `python -m benchmarks sleep`, 156 seeds pooled (benchmarks/RESULTS.md,
-#: sleep-pooled): the default pass 1.13x faster; coverage within 1 % of no sleeping, density +0.6 %
-#: (95 % interval -0.6..+1.7 %), below the 5.3 % seed-to-seed spread of a single run
+#: sleeping threshold (mm/s): Sleep.free_fall_fraction 0.25 (a particle falling from rest cannot
+#: sleep). `python -m benchmarks sleep` (benchmarks/RESULTS.md, sleep-pooled, sleep-dose): pass 1.13x
+#: faster; over 156 seeds coverage -0.07 % (95 %: -0.34..+0.20), density +0.6 % (-0.6..+1.7); at
+#: 20 mm/s the density moves +26 %, so scaled linearly every index moves <= 0.3 % at 0.2 mm/s
 SLEEP_SPEED_MM_S = 0.2
 
 
