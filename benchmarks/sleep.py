@@ -240,10 +240,12 @@ def tree_classes(rows: list[dict]) -> tuple[dict[str, str], list[tuple[str, str]
             t = parent[t]
         return t
 
+    def members(r):
+        return [t for t in order if root(t) == r]
+
     bad = {pair for pair, same in agree.items() if not same}
     for (a, b), same in agree.items():
         ra, rb = sorted((root(a), root(b)), key=order.index)
-        members = lambda r: [t for t in order if root(t) == r]  # noqa: E731
         if same and ra != rb and not any(tuple(sorted((x, y))) in bad for x in members(ra) for y in members(rb)):
             parent[rb] = ra  # never joins trees whose re-runs differ, even through a third tree
     return {t: root(t) for t in order}, sorted(pair for pair, same in agree.items() if not same)
@@ -474,8 +476,9 @@ def run(args, argv=None) -> int:
 
     overrides = parse_overrides(args.set)
     pool = read_pool(args.pool) if args.pool else []
-    ensemble = ensemble_key(case_params(1, overrides)[0])
-    siblings = {**sibling_ensembles(pool, overrides), case_params(1, overrides)[0]["sleep_speed_mm_s"]: ensemble}
+    on_arm = case_params(1, overrides)[0]
+    ensemble = ensemble_key(on_arm)
+    siblings = {**sibling_ensembles(pool, overrides), on_arm["sleep_speed_mm_s"]: ensemble}
     tree = args.tree or tree_id()
     first = _first_seed(args.first_seed, pool, ensemble, sleeping_only=args.arms == "sleep")
     if (args.arms == "sleep" or args.dose or args.check_trees) and not args.pool:

@@ -93,8 +93,9 @@ class Sleep:
 
     def free_fall_fraction(self, dt: float, gravity: float = 9.81) -> float:
         """speed / (|g| steps dt): the net acceleration, in units of |g|, below which a particle
-        starting from rest stays slower than ``speed`` for ``steps`` steps and falls asleep."""
-        return self.speed / (abs(gravity) * self.steps * dt) if gravity else math.inf
+        starting from rest stays slower than ``speed`` for ``steps`` steps and falls asleep (0
+        without gravity: nothing falls)."""
+        return self.speed / (abs(gravity) * self.steps * dt) if gravity else 0.0
 
 
 class Simulation:

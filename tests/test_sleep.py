@@ -72,6 +72,7 @@ def test_free_fall_sleeps_only_above_the_documented_threshold(table1, recwarn):
     z = sim.state()["position"][0, 2]
     sim.run(steps=1000)
     assert sim.state()["position"][0, 2] == z  # hangs in mid-air: what the rule exists to prevent
+    assert Sleep(speed=1.0).free_fall_fraction(1e-8, gravity=0.0) == 0.0  # nothing falls: no warning
 
 
 @pytest.mark.parametrize("pair_list,cpu_serial", [("full", None), ("half", None), ("colored", None),
