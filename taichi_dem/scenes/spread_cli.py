@@ -15,7 +15,7 @@ FLAGS = [  # flag, config key, type, help
     ("--precision", "precision", str, "f32 or f64 (positions are f64 in both)"),
     ("--arch", "arch", str, "cpu or gpu"),
     ("--sleep-speed", "sleep_speed_mm_s", float, "particles slower than this in mm/s for 2000 steps sleep; "
-     "0 = never (default 0.2: the default pass 1.13x faster, indices within 0.3 %, benchmarks/RESULTS.md; "
+     "0 = never (default 0.2: the default pass 1.13x faster, indices within 0.3 %%, benchmarks/RESULTS.md; "
      "above ~0.8, |g| x 2000 steps x dt here, a falling particle can sleep in mid-air)"),
     ("--pair-list", "pair_list", str, "contact pair list: auto (default: colored on a CPU, full on a GPU), "
      "full (gather), half (atomics) or colored"),
