@@ -59,12 +59,14 @@ SPREAD = 1024  # loop iterations per slab in the coloured force loop (see comput
 ROLL_INERTIA = 1.4  # (I + m r²) / (m r²) of a solid sphere (I = 2/5 m r²): rolling about the contact
 
 
-def slot_major(fld, cap: int, k: int):
-    """Place a (cap, k) field of list rows slot by slot in memory ([k][cap], indexed [i, k]):
-    rows are walked in slot order, so slot k of consecutive particles shares cache lines and
-    pages, where a particle-major row would touch a new page every few particles."""
-    ti.root.dense(ti.j, k).dense(ti.i, cap).place(fld)
-    return fld
+def interleaved(cap: int, *fields):
+    """Place per-particle fields side by side in memory ([cap] of structs): the fields a phase
+    reads together share cache lines, so a pass over particles runs a few memory streams instead
+    of one per field. On the AMD EPYC's 512 KB L2 the 50k settled bed ran 15 % faster with the
+    particle groups below and the history in the list's slots (benchmarks/RESULTS.md, session 14);
+    the same bits, only the layout changes."""
+    ti.root.dense(ti.i, cap).place(*fields)
+    return fields
 
 
 @ti.data_oriented
@@ -119,22 +121,19 @@ class Engine(Integration, CpuPaths, Renumbering):
         nw = max(self.n_walls, 1)
         cap = self.capacity
         vec = lambda dt, shape: ti.Vector.field(3, dt, shape=shape)  # noqa: E731
-        # -- particle state
-        self.x = vec(ti.f64, cap)
+        v3 = lambda dt: ti.Vector.field(3, dt)  # noqa: E731  (placed by interleaved)
+        # -- particle state, grouped by the phases that read it together (see interleaved)
+        self.x, self.radius = interleaved(cap, v3(ti.f64), ti.field(real))  # every list entry reads both
         self.x_ref = vec(ti.f64, cap)
-        self.v = vec(real, cap)
-        self.vp = vec(real, cap)   # predicted full-step velocity, for the normal dashpot
-        self.w = vec(real, cap)
-        self.f = vec(real, cap)
-        self.t = vec(real, cap)
-        self.radius = ti.field(real, cap)
-        self.mass = ti.field(real, cap)
-        self.inv_inertia = ti.field(real, cap)
+        # vp: predicted full-step velocity, for the normal dashpot
+        (self.v, self.vp, self.w, self.mass,
+         self.inv_inertia) = interleaved(cap, v3(real), v3(real), v3(real), ti.field(real), ti.field(real))
+        self.f, self.t = interleaved(cap, v3(real), v3(real))
         self.mat = ti.field(ti.i32, cap)
         self.one_material = int(particle_material)
         if colored:  # partial sums of f and t from the slab before i's (the only other slab whose
-            self.f_s = vec(real, cap)  # rows reach i); f and t take what i's own slab adds (see push)
-            self.t_s = vec(real, cap)
+            # rows reach i); f and t take what i's own slab adds (see push)
+            self.f_s, self.t_s = interleaved(cap, v3(real), v3(real))
         self._parts = (self.f_s, self.t_s) if colored else (self.f, self.t)  # what push writes
         if self.sleep:
             # 0 awake, 1 asleep, 2 wake requested (by a partner, in the force pass), 3 woken at
@@ -144,14 +143,20 @@ class Engine(Integration, CpuPaths, Renumbering):
             self.slept_at = ti.field(ti.f64, cap)  # time of the last force pass before it slept
         if self.coulomb:
             self.charge = ti.field(real, cap)
-        # -- contact history, aligned with the neighbour list rows; walls get their own slots
-        self.xi = slot_major(ti.Vector.field(3, real), cap, self.K)
-        self.xi_tmp = slot_major(ti.Vector.field(3, real), cap, self.K)
+        # -- contact history, aligned with the neighbour list rows (placed in the list's slots,
+        # beside the partner ids: NeighborList row_fields); walls get their own slots
+        self.xi, self.xi_tmp = v3(real), v3(real)
+        rows, rows_new = (self.xi,), (self.xi_tmp,)
         self.xi_w = vec(real, (cap, nw))
         if self.rolling == EPSD:
-            self.mr = slot_major(ti.Vector.field(3, real), cap, self.K)
-            self.mr_tmp = slot_major(ti.Vector.field(3, real), cap, self.K)
+            self.mr, self.mr_tmp = v3(real), v3(real)
+            rows, rows_new = (self.xi, self.mr), (self.xi_tmp, self.mr_tmp)
             self.mr_w = vec(real, (cap, nw))
+        self.nl = NeighborList(cap, self.K, domain.lo, domain.hi, domain.periodic, cell_size,
+                               contact_extra=self.vdw_cutoff,
+                               far_range=self.coulomb_cutoff + self.skin if self.coulomb else 0.0,
+                               max_far=max_far_neighbors, half=self.half, colored=self.colored,
+                               row_fields=rows, row_fields_new=rows_new)
         # -- parameters: material-pair table, walls
         m = max(n_materials, 1)
         self.pair = {k: ti.field(real, (m, m)) for k in ("e_star", "kt_kn", "ct_cn", "damp", "mu", "mu_r",
@@ -205,10 +210,6 @@ class Engine(Integration, CpuPaths, Renumbering):
             self.team_d2 = ti.field(ti.f64, shape=self.team_size)
             self.team_fail = ti.field(ti.i32, shape=())
             self.team_out = ti.field(ti.i32, shape=())
-        self.nl = NeighborList(cap, self.K, domain.lo, domain.hi, domain.periodic, cell_size,
-                               contact_extra=self.vdw_cutoff,
-                               far_range=self.coulomb_cutoff + self.skin if self.coulomb else 0.0,
-                               max_far=max_far_neighbors, half=self.half, colored=self.colored)
 
     def set_wall(self, k, pk, mat_id):
         self.w_origin[k] = pk["origin"]

@@ -32,10 +32,13 @@ STRIP_CELLS = 100
 class NeighborList:
     def __init__(self, capacity: int, max_neighbors: int, lo, hi, periodic, cell_size: float,
                  contact_extra: float = 0.0, far_range: float = 0.0, max_far: int = 0,
-                 half: bool = False, colored: bool = False):
+                 half: bool = False, colored: bool = False, row_fields=(), row_fields_new=()):
         """``contact_extra``: gap added to r_i + r_j + skin (the vdW cutoff); ``far_range`` > 0 also
         builds a second, history-free list of all j with |x_j - x_i| < far_range (charges).
-        ``colored`` (with ``half``): also group the particles in slabs for the coloured force loop."""
+        ``colored`` (with ``half``): also group the particles in slabs for the coloured force loop.
+        ``row_fields`` / ``row_fields_new``: unplaced (capacity, K) fields that go with the list's
+        slots (the contact history), placed beside ``nb`` / ``nb_new`` so an entry's partner id
+        and history share a cache line."""
         self.capacity = int(capacity)
         self.K = int(max_neighbors)
         self.lo = tuple(float(v) for v in lo)
@@ -49,11 +52,14 @@ class NeighborList:
         self.cell_fill = ti.field(ti.i32, shape=self.n_cells)
         self.cell_of = ti.field(ti.i32, shape=self.capacity)
         self.sorted_ids = ti.field(ti.i32, shape=self.capacity)
-        self.nb = ti.field(ti.i32)       # current list, slot by slot in memory (see engine.slot_major)
-        ti.root.dense(ti.j, self.K).dense(ti.i, self.capacity).place(self.nb)
+        # rows slot by slot in memory ([K][capacity] of (id, row fields), indexed [i, k]): rows
+        # are walked in slot order, so slot k of consecutive particles shares cache lines and
+        # pages, where a particle-major row would touch a new page every few particles
+        self.nb = ti.field(ti.i32)       # current list
+        ti.root.dense(ti.j, self.K).dense(ti.i, self.capacity).place(self.nb, *row_fields)
         self.count = ti.field(ti.i32, shape=self.capacity)
         self.nb_new = ti.field(ti.i32)   # list being built
-        ti.root.dense(ti.j, self.K).dense(ti.i, self.capacity).place(self.nb_new)
+        ti.root.dense(ti.j, self.K).dense(ti.i, self.capacity).place(self.nb_new, *row_fields_new)
         self.count_new = ti.field(ti.i32, shape=self.capacity)
         self.contact_extra = float(contact_extra)
         self.half = bool(half)  # half list: row i holds only j > i as built (each pair once)
