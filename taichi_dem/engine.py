@@ -62,9 +62,9 @@ ROLL_INERTIA = 1.4  # (I + m r²) / (m r²) of a solid sphere (I = 2/5 m r²): r
 def interleaved(cap: int, *fields):
     """Place per-particle fields side by side in memory ([cap] of structs): the fields a phase
     reads together share cache lines, so a pass over particles runs a few memory streams instead
-    of one per field. On the AMD EPYC's 512 KB L2 the 50k settled bed ran 15 % faster with the
-    particle groups below and the history in the list's slots (benchmarks/RESULTS.md, session 14);
-    the same bits, only the layout changes."""
+    of one per field. On the AMD EPYC (32 MB L3) the 50k settled bed ran 20 % faster with the
+    particle groups below and the history in the list's slots, 10k unchanged (benchmarks/RESULTS.md,
+    session 14); the same bits, only the layout changes."""
     ti.root.dense(ti.i, cap).place(*fields)
     return fields
 
