@@ -121,7 +121,7 @@ class Engine(Integration, CpuPaths, Renumbering):
         nw = max(self.n_walls, 1)
         cap = self.capacity
         vec = lambda dt, shape: ti.Vector.field(3, dt, shape=shape)  # noqa: E731
-        v3 = lambda dt: ti.Vector.field(3, dt)  # noqa: E731  (placed by interleaved)
+        v3 = lambda dt: ti.Vector.field(3, dt)  # noqa: E731  (placed by interleaved or by the list)
         # -- particle state, grouped by the phases that read it together (see interleaved)
         self.x, self.radius = interleaved(cap, v3(ti.f64), ti.field(real))  # every list entry reads both
         self.x_ref = vec(ti.f64, cap)
