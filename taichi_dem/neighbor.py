@@ -26,6 +26,16 @@ OVERFLOW = 8  # error bit returned by build()
 #: strip, 321 cells), 63.3 (160), 63.3 (107), 68.3 (64); 200k 58.0 (one strip, 143), 60.8 (71).
 #: Long strips outgrow L2, short ones re-read their edges and stream in short runs
 STRIP_CELLS = 100
+#: below this many particles (capacity) on a CPU, the light loops of a build (counts, copies,
+#: clears: a few ns per particle) run on the calling thread: handing a loop to the thread pool
+#: costs ~27 us on the AMD EPYC, more than such a loop's work there. The default spreading case
+#: (872 particles) rebuilt its list in 2.0 ms, 7 % of its pass (benchmarks/RESULTS.md, session 15)
+SERIAL_LIGHT_BELOW = 8192
+
+
+def serial_light(size: int) -> bool:
+    """Run a light loop over ``size`` items serially? (on a CPU, below SERIAL_LIGHT_BELOW)"""
+    return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64) and size < SERIAL_LIGHT_BELOW
 
 
 @ti.data_oriented
@@ -40,6 +50,7 @@ class NeighborList:
         slots (the contact history), placed beside ``nb`` / ``nb_new`` so an entry's partner id
         and history share a cache line."""
         self.capacity = int(capacity)
+        self.light = serial_light(self.capacity)  # serialize the light loops (SERIAL_LIGHT_BELOW)
         self.K = int(max_neighbors)
         self.lo = tuple(float(v) for v in lo)
         self.L = tuple(float(h - l) for l, h in zip(lo, hi))
@@ -48,6 +59,7 @@ class NeighborList:
         self.nc = tuple(max(1, int(L // cell_size)) for L in self.L)
         self.h = tuple(L / n for L, n in zip(self.L, self.nc))
         self.n_cells = self.nc[0] * self.nc[1] * self.nc[2]
+        self.light_cells = serial_light(self.n_cells)
         self.cell_start = ti.field(ti.i32, shape=self.n_cells + 1)
         self.cell_fill = ti.field(ti.i32, shape=self.n_cells)
         self.cell_of = ti.field(ti.i32, shape=self.capacity)
@@ -180,8 +192,10 @@ class NeighborList:
         """Counting sort of the particles by slab and tile part (:meth:`_init_slabs`) of their
         build-time position ``x_ref`` (serial scan and stable scatter: particle order inside a
         part, deterministic)."""
+        ti.loop_config(serialize=self.light)
         for q in range(self.n_keys):
             self.sub_fill[q] = 0
+        ti.loop_config(serialize=self.light)
         for i in range(n):
             s, q = self.slab_key(x_ref[i])
             self.slab_of[i] = s
@@ -193,6 +207,7 @@ class NeighborList:
                 self.sub_start[0] = 0
             self.sub_start[q + 1] = self.sub_start[q] + self.sub_fill[q]
             self.sub_fill[q] = 0
+        ti.loop_config(serialize=self.light)
         for s in range(self.n_slabs + 1):
             self.slab_start[s] = self.sub_start[s * ti.static(3 * self.n_strips)]
         ti.loop_config(serialize=True)
@@ -204,6 +219,7 @@ class NeighborList:
     @ti.kernel
     def cell_major(self, n: ti.i32, perm: ti.template()):
         """perm[p] = the particle at place p in cell order (the last build's counting sort)."""
+        ti.loop_config(serialize=self.light)
         for q in range(n):
             perm[q] = self.sorted_ids[q]
 
@@ -212,6 +228,7 @@ class NeighborList:
         """rank[i] = the place of particle i in the slab order (:meth:`sort_slabs`'s keys of the
         positions just binned), inside a tile part in cell order (``by_cell``, the order
         :meth:`slab_major` renumbers to) or in particle order (the order sort_slabs gives)."""
+        ti.loop_config(serialize=self.light)
         for q in range(self.n_keys):
             self.sub_fill[q] = 0
         ti.loop_config(serialize=True)
@@ -227,6 +244,7 @@ class NeighborList:
     def slab_major(self, n: ti.i32, perm: ti.template()):
         """perm[p] = the particle at place p when slab by slab, tile part by tile part and, inside
         a part, in cell order (the last build's :meth:`set_rank` with ``by_cell``)."""
+        ti.loop_config(serialize=self.light)
         for i in range(n):
             perm[self.rank[i]] = i
 
@@ -296,8 +314,10 @@ class NeighborList:
     @ti.kernel
     def bin_cells(self, n: ti.i32, x: ti.template()):
         """Counting sort of the particles into cells (``cell_start``, ``sorted_ids``)."""
-        for c in self.cell_fill:
+        ti.loop_config(serialize=self.light_cells)
+        for c in range(self.n_cells):
             self.cell_fill[c] = 0
+        ti.loop_config(serialize=self.light)
         for i in range(n):
             c = self.cell_index(self.cell_coords(x[i]))
             self.cell_of[i] = c

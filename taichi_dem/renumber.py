@@ -68,6 +68,7 @@ class Renumbering:
                 self.xi_tmp[i, k] = h
                 if ti.static(self.rolling == EPSD):
                     self.mr_tmp[i, k] = hm
+        ti.loop_config(serialize=self.nl.light)
         for i in range(n):
             new = self.nl.count_new[i]
             for k in range(new):
@@ -111,13 +112,18 @@ class Renumbering:
     def apply_perm(self, n: ti.i32):
         """Slot p takes the particle of slot perm[p]: every per-particle field, the list rows
         (partner slots renumbered) and their history."""
+        # all its loops are light: copies
+        ti.loop_config(serialize=self.nl.light)
         for p in range(n):
             self.inv[self.perm[p]] = p
         for fld, tmp in ti.static(self._perm_state):
+            ti.loop_config(serialize=self.nl.light)
             for p in range(n):
                 tmp[p] = ti.cast(fld[self.perm[p]], tmp.dtype)
+            ti.loop_config(serialize=self.nl.light)
             for p in range(n):
                 fld[p] = ti.cast(tmp[p], fld.dtype)
+        ti.loop_config(serialize=self.nl.light)
         for p in range(n):
             q = self.perm[p]
             c = self.nl.count[q]
@@ -129,6 +135,7 @@ class Renumbering:
             for w in ti.static(range(max(self.n_walls, 1))):
                 for fld, tmp in ti.static(self._perm_walls):
                     tmp[p, w] = fld[q, w]
+        ti.loop_config(serialize=self.nl.light)
         for p in range(n):
             c = self.nl.count_new[p]
             self.nl.count[p] = c

@@ -605,3 +605,42 @@ def test_path_chooser_leaves_a_hold_that_runs_slower_than_the_other_path():
     assert p.phase == "hold" and not p.serial
     p.record(16, 16 * cost[False])
     assert p.decided and not p.serial  # held: 3.0 per step is not slower than 4.0
+
+
+def test_light_build_loops_serial_or_parallel_give_the_same_bits(table1, monkeypatch, tmp_path):
+    """Below neighbor.SERIAL_LIGHT_BELOW particles the light loops of a list build and
+    renumbering (counts, clears, copies) run on the calling thread. Through several rebuilds,
+    with the slots renumbered each time, that must give the same list, slot order and state as
+    running every loop on the thread pool."""
+    from taichi_dem import neighbor
+    from taichi_dem.insertion import random_packing
+
+    powder, steel = table1
+    L = 12 * R
+    n = 300
+
+    def run(light_below):
+        monkeypatch.setattr(neighbor, "SERIAL_LIGHT_BELOW", light_below)
+        rng = np.random.default_rng(5)
+        sim = td.Simulation(domain=td.Box(lo=(0, 0, 0), hi=(L, L, 4 * L), periodic=(True, True, False)),
+                            model=model_for(powder, steel, rolling="epsd"), gravity=(0, 0, -9.81),
+                            backup_interval=0, pair_list="colored", cpu_serial=False,
+                            failure_dir=str(tmp_path))
+        sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
+        pos, rad = random_packing((0, 0, 0), (L, L, 3 * L), rng.uniform(0.8, 1.2, n) * R, rng,
+                                  periodic=(True, True, False))
+        sim.add_particles(position=pos, radius=rad, material=powder, velocity=rng.normal(0, 0.3, (n, 3)))
+        sim.run(steps=1500)
+        return sim
+
+    a, b = run(neighbor.SERIAL_LIGHT_BELOW), run(0)
+    assert a._engine.nl.light and not b._engine.nl.light and not b._engine.nl.light_cells
+    assert a.n_rebuilds >= 3 and a.n_rebuilds == b.n_rebuilds
+    ea, eb = a._engine, b._engine
+    np.testing.assert_array_equal(ea.order.to_numpy()[:n], eb.order.to_numpy()[:n])
+    np.testing.assert_array_equal(ea.nl.count.to_numpy()[:n], eb.nl.count.to_numpy()[:n])
+    np.testing.assert_array_equal(ea.nl.nb.to_numpy()[:n], eb.nl.nb.to_numpy()[:n])
+    sa, sb = a.state(), b.state()
+    for k in ("position", "velocity", "angular_velocity", "force"):
+        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
+    assert a.contacts() > 0  # histories carried through the rebuilds
