@@ -67,6 +67,10 @@ def add_arguments(p: argparse.ArgumentParser):
                         "periodic footprint instead of settling it (e.g. --n 1000000 --tile-from 10000)")
     p.add_argument("--peers", action="store_true", help="also time LIGGGHTS (1 and 2 MPI ranks) on the same bed")
     p.add_argument("--peer-ranks", default="1,2")
+    p.add_argument("--peer-rounds", type=int, default=1,
+                   help="with --peers: also run LIGGGHTS on 2 ranks and taichi_dem (f64, each variant LIGGGHTS "
+                        "has) in turn this many rounds and pair the ratios per round, for a machine whose speed "
+                        "drifts between runs (1: no paired rounds)")
     p.add_argument("--out", default=None, help="output folder (default benchmarks/out)")
     p.add_argument("--record", action="store_true", help="update this benchmark's section of RESULTS.md")
     p.add_argument("--results", default=None, help="RESULTS.md to update (default benchmarks/RESULTS.md)")
@@ -116,6 +120,9 @@ def expected_seconds(args) -> float:
         models = {bed.LIGGGHTS_ROLLING.get(bed.parse_variant(v)["rolling"]) for v in _list(args.variants)} - {None}
         for n in _ints(args.n):
             t += len(models) * n * args.steps * (1 / LIGGGHTS_RATE + 1 / (1.6 * LIGGGHTS_RATE)) + 10
+            if args.peer_rounds > 1:  # each round: LIGGGHTS on 2 ranks, then one taichi_dem case
+                ours = n * (args.warmup + args.steps * args.repeat + 4 * args.phase_reps) / rate + 4.0
+                t += args.peer_rounds * len(models) * (n * args.steps / (1.6 * LIGGGHTS_RATE) + 10 + ours)
     return t
 
 
@@ -288,6 +295,42 @@ def run_peers(n, settled, args, variants, log=print) -> list[dict]:
     return rows
 
 
+def paired_rounds(n, settled, args, variants, log=print) -> list[dict]:
+    """``args.peer_rounds`` rounds of LIGGGHTS on 2 ranks and then taichi_dem (f64) on the same bed, for each
+    variant LIGGGHTS runs (no vdW, no charges): one row per round with both speeds and their ratio. The two
+    runs of a round follow each other within a minute, so a drift of the machine's speed between rounds
+    falls on both."""
+    one = argparse.Namespace(**{**vars(args), "peer_ranks": "2"})
+    out = []
+    for v in variants:
+        if v["vdw"] or v["charges"] or v["rolling"] not in bed.LIGGGHTS_ROLLING:
+            continue
+        for k in range(args.peer_rounds):
+            peer = run_peers(n, settled, one, [v], log=log)[0]
+            ours = run_case(n, "f64", v, settled, args, log=log)
+            row = {"N": n, "variant": v["name"], "round": k + 1,
+                   "taichi_Mps": ours.get("particle_steps_per_s", math.nan) / 1e6,
+                   "liggghts2_Mps": peer.get("particle_steps_per_s", math.nan) / 1e6,
+                   "status": ours["status"] if ours["status"] != "ok" else peer["status"]}
+            row["ratio"] = row["taichi_Mps"] / row["liggghts2_Mps"] if row["status"] == "ok" else math.nan
+            out.append(row)
+            log(f"  round {k + 1}/{args.peer_rounds} N={n} {v['name']}: taichi_dem "
+                f"{common.fmt(row['taichi_Mps'], '.3g')} M, LIGGGHTS-2 {common.fmt(row['liggghts2_Mps'], '.3g')} M, "
+                f"ratio {common.fmt(row['ratio'], '.2f')}")
+    return out
+
+
+def paired_summary(rounds) -> list[dict]:
+    """Per (N, variant): the rounds' ratios as median, range and how many reached 1.5x."""
+    groups = {}
+    for r in rounds:
+        if r["status"] == "ok":
+            groups.setdefault((r["N"], r["variant"]), []).append(r["ratio"])
+    return [{"N": n, "variant": v, "rounds": len(x), "median": float(np.median(x)), "min": min(x), "max": max(x),
+             "reached": f"{sum(q >= 1.5 for q in x)} of {len(x)}"}
+            for (n, v), x in groups.items()]
+
+
 def ratios(rows) -> list[dict]:
     """taichi_dem / LIGGGHTS-2-ranks particle-steps/s for each (N, variant, precision) whose physics LIGGGHTS
     ran (same rolling law, no vdW, no charges; +half and +sleep are compared with the same LIGGGHTS run)."""
@@ -338,6 +381,12 @@ RATIO_COLUMNS = [("N", "N", ""), ("variant", "variant", ""), ("precision", "prec
                  ("taichi_Mps", "taichi M/s", ".2f"), ("liggghts2_Mps", "LIGGGHTS-2 M/s", ".2f"),
                  ("ratio", "ratio", ".2f"), ("phi_taichi", "phi td", ".4f"), ("phi_liggghts", "phi L", ".4f"),
                  ("Z_taichi", "Z td", ".3f"), ("Z_liggghts", "Z L", ".3f"), ("target_1.5x", ">= 1.5x (f64)", "")]
+PAIRED_COLUMNS = [("N", "N", ""), ("variant", "variant", ""), ("round", "round", ""),
+                  ("taichi_Mps", "taichi M/s", ".2f"), ("liggghts2_Mps", "LIGGGHTS-2 M/s", ".2f"),
+                  ("ratio", "ratio", ".2f"), ("status", "status", "")]
+PAIRED_SUMMARY_COLUMNS = [("N", "N", ""), ("variant", "variant", ""), ("rounds", "rounds", ""),
+                          ("median", "median ratio", ".2f"), ("min", "min", ".2f"), ("max", "max", ".2f"),
+                          ("reached", ">= 1.5x", "")]
 GROWTH_COLUMNS = [("precision", "prec", ""), ("variant", "variant", ""), ("N", "N", ""),
                   ("ns_per_pstep", "ns per particle-step", ""), ("slope", "slope d ln t / d ln N", ".3f")]
 
@@ -404,6 +453,7 @@ def run(args, argv=None) -> int:
     info = common.machine_info()
     t_start = time.perf_counter()
     rows = []
+    paired = []  # --peer-rounds: one row per round
     beds = {}
     mem = common.gpu_mem_free_bytes() if args.arch == "gpu" else common.mem_available_bytes()
     bpp_seen = 0.0
@@ -420,7 +470,10 @@ def run(args, argv=None) -> int:
                     if liggghts.find_liggghts() is None:
                         print("  --peers: LIGGGHTS is not installed (apt-get install liggghts); peers skipped")
                     else:
-                        rows += run_peers(n, beds[n][0], args, [bed.parse_variant(x) for x in _list(args.variants)])
+                        peer_variants = [bed.parse_variant(x) for x in _list(args.variants)]
+                        rows += run_peers(n, beds[n][0], args, peer_variants)
+                        if args.peer_rounds > 1 and "f64" in _list(args.precision):
+                            paired += paired_rounds(n, beds[n][0], args, peer_variants)
             except Exception as exc:
                 beds[n] = None
                 print(f"  N={n}: no settled bed: {type(exc).__name__}: {exc}")
@@ -448,6 +501,11 @@ def run(args, argv=None) -> int:
         common.print_table(gro, GROWTH_COLUMNS, "Cost growth with N (slope 1 = linear)")
     if rat:
         common.print_table(rat, RATIO_COLUMNS, "taichi_dem / LIGGGHTS on 2 MPI ranks (same bed, same steps)")
+    pair_sum = paired_summary(paired)
+    if paired:
+        common.print_table(paired, PAIRED_COLUMNS, "Paired rounds: LIGGGHTS on 2 ranks, then taichi_dem (f64)")
+        common.print_table(pair_sum, PAIRED_SUMMARY_COLUMNS, "Paired rounds, per N and variant")
+        common.write_csv(out / "throughput_paired.csv", paired)
     csv = common.write_csv(out / "throughput.csv", rows)
     if rat:
         common.write_csv(out / "throughput_vs_liggghts.csv", rat)
@@ -465,6 +523,10 @@ def run(args, argv=None) -> int:
         if rat:
             body += ["", "Against LIGGGHTS on 2 MPI ranks, same bed and step count:", "",
                      common.markdown_table(rat, RATIO_COLUMNS)]
+        if paired:
+            body += ["", f"Paired rounds (`--peer-rounds {args.peer_rounds}`): LIGGGHTS on 2 ranks, then taichi_dem "
+                     "(f64), round after round on the same bed:", "", common.markdown_table(paired, PAIRED_COLUMNS),
+                     "", common.markdown_table(pair_sum, PAIRED_SUMMARY_COLUMNS)]
         body += ["", "Figures: `benchmarks/out/throughput_scaling.png`, `benchmarks/out/throughput_phases.png`."]
         sec = args.section or f"{NAME}-{args.arch}"
         p = common.update_results(sec, f"Throughput on the settled bed ({args.arch})", "\n".join(body), info,

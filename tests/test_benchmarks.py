@@ -41,7 +41,7 @@ def test_throughput_tiny(out):
     text = bench("throughput", "--n", 500, "--steps", 20, "--warmup", 10, "--precision", "f64",
                  "--variants", "epsd", "--term-variants", "none,epsd+full+noteam", "--phase-reps", 2,
                  "--settle-scale", 0.1,
-                 "--peers", "--out", out, "--record", "--results", results)
+                 "--peers", "--peer-rounds", 2, "--out", out, "--record", "--results", results)
     assert "expected duration" in text
     r = rows(out / "throughput.csv")
     ours = [x for x in r if x["code"] == "taichi_dem"]
@@ -55,6 +55,24 @@ def test_throughput_tiny(out):
     assert (out / "throughput_scaling.png").exists()
     md = results.read_text()
     assert md.count("<!-- bench:throughput-cpu:begin -->") == 1 and "Machine:" in md
+    if "LIGGGHTS is not installed" not in text:  # paired rounds: one row per round, ratio of the two speeds
+        paired = rows(out / "throughput_paired.csv")
+        assert [int(x["round"]) for x in paired] == [1, 2], paired
+        for x in paired:
+            assert x["status"] == "ok", x
+            assert math.isclose(float(x["ratio"]), float(x["taichi_Mps"]) / float(x["liggghts2_Mps"]), rel_tol=1e-9)
+        assert "Paired rounds" in md and any(f"| {k} of 2 |" in md for k in range(3)), md[-2000:]
+
+
+def test_paired_summary_counts_rounds_at_the_target():
+    from benchmarks.throughput import paired_summary
+
+    rounds = [{"N": 10, "variant": "epsd", "round": k + 1, "ratio": q, "status": "ok"}
+              for k, q in enumerate([1.2, 1.6, 1.5, 2.0])] + [{"N": 10, "variant": "epsd", "round": 5,
+                                                                "ratio": math.nan, "status": "error: x"}]
+    (s,) = paired_summary(rounds)
+    assert s["rounds"] == 4 and s["reached"] == "3 of 4"
+    assert s["median"] == pytest.approx(1.55) and s["min"] == 1.2 and s["max"] == 2.0
 
 
 def test_accuracy_two_point_sweep(out):
