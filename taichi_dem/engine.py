@@ -50,7 +50,7 @@ from .forces.cohesion import coulomb_force, image_force, vdw_force
 from .forces.hertz_mindlin import mindlin_tangential, normal_force
 from .forces.rolling import constant_torque, epsd_torque, rolling_part
 from .integrate import Integration
-from .neighbor import NeighborList
+from .neighbor import NeighborList, on_cpu
 from .paths import SERIAL_BELOW, SERIAL_BELOW_TEAM, CpuPaths, PathChooser, team_threads
 from .renumber import Renumbering
 from .walls import wall_geometry
@@ -195,10 +195,10 @@ class Engine(Integration, CpuPaths, Renumbering):
             self._perm_rows = [(self.xi, self.xi_tmp)] + ([(self.mr, self.mr_tmp)] if epsd else [])
             self._perm_walls = [(self.xi_w, self.xi_w_tmp)] + ([(self.mr_w, self.mr_w_tmp)] if epsd else [])
         cfg = ti.lang.impl.current_cfg()
-        on_cpu = cfg.arch in (ti.x64, ti.arm64)
-        self.team_size = team_threads() if on_cpu else 1
+        cpu = on_cpu()
+        self.team_size = team_threads() if cpu else 1
         self.team = bool(cpu_team) and self.team_size >= 2
-        if not on_cpu:
+        if not cpu:
             cpu_serial = False
         elif cfg.cpu_max_num_threads == 1 or self.capacity < (SERIAL_BELOW_TEAM if self.team
                                                                else SERIAL_BELOW):

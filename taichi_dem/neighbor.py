@@ -33,9 +33,14 @@ STRIP_CELLS = 100
 SERIAL_LIGHT_BELOW = 8192
 
 
+def on_cpu() -> bool:
+    """Does the current Taichi arch run on the CPU?"""
+    return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+
+
 def serial_light(size: int) -> bool:
     """Run a light loop over ``size`` items serially? (on a CPU, below SERIAL_LIGHT_BELOW)"""
-    return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64) and size < SERIAL_LIGHT_BELOW
+    return on_cpu() and size < SERIAL_LIGHT_BELOW
 
 
 @ti.data_oriented

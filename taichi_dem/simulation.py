@@ -33,7 +33,7 @@ from .integrate import LEFT_DOMAIN, NAN, REBUILD
 from .paths import MAX_FUSED, TeamTimeout
 from .errors import SimulationError
 from .materials import Material, rayleigh_time
-from .neighbor import OVERFLOW
+from .neighbor import OVERFLOW, on_cpu
 
 TEAM = 16  # _fail code: a CPU team barrier timed out (paths.TeamTimeout)
 
@@ -401,7 +401,7 @@ class Simulation:
         """The pair list the engine runs: ``pair_list``, with "auto" resolved for the active arch."""
         if self.pair_list != "auto":
             return self.pair_list
-        return "colored" if ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64) else "full"
+        return "colored" if on_cpu() else "full"
 
     # ------------------------------------------------------------------ run
     def _ensure_ready(self):
