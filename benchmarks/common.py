@@ -60,13 +60,36 @@ def sync():
 
 # --------------------------------------------------------------------------------------------- machine
 def cpu_model() -> str:
+    """The CPU's model name, with its family/model numbers and cache sizes where Linux says them:
+    two machines may share a name (sessions 9-15 and 16 both read "AMD EPYC", with L3 32 MB and
+    8 MB), and their timings do not compare."""
+    name, fields = None, {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
+            key, _, value = line.partition(":")
+            key = key.strip().lower()
+            if key == "model name" and name is None:
+                name = value.strip()
+            elif key in ("cpu family", "model") and key not in fields:
+                fields[key] = value.strip()
+            elif not line.strip() and name is not None:
+                break  # first processor's block only
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    name = name or platform.processor() or platform.machine()
+    extra = [f"family {fields['cpu family']} model {fields['model']}"] if len(fields) == 2 else []
+    caches = []
+    for index in sorted(Path("/sys/devices/system/cpu/cpu0/cache").glob("index*")):
+        try:
+            level = (index / "level").read_text().strip()
+            kind = (index / "type").read_text().strip()
+            size = (index / "size").read_text().strip()
+        except OSError:
+            continue
+        if kind != "Instruction" and level in ("2", "3"):
+            caches.append(f"L{level} {size}")
+    extra += caches
+    return f"{name} ({', '.join(extra)})" if extra else name
 
 
 def gpu_name() -> str | None:

@@ -75,6 +75,23 @@ def test_paired_summary_counts_rounds_at_the_target():
     assert s["median"] == pytest.approx(1.55) and s["min"] == 1.2 and s["max"] == 2.0
 
 
+@pytest.mark.skipif(not Path("/proc/cpuinfo").exists(), reason="no /proc/cpuinfo")
+def test_machine_line_names_the_cpu_with_its_family_and_caches():
+    from benchmarks.common import cpu_model
+
+    text = Path("/proc/cpuinfo").read_text()
+    name = next((ln.split(":", 1)[1].strip() for ln in text.splitlines() if ln.lower().startswith("model name")), None)
+    got = cpu_model()
+    if name:
+        assert got.startswith(name), got
+    fam = next((ln.split(":", 1)[1].strip() for ln in text.splitlines() if ln.lower().startswith("cpu family")), None)
+    if fam:
+        assert f"family {fam} model " in got, got
+    l3 = Path("/sys/devices/system/cpu/cpu0/cache/index3/size")
+    if l3.exists():
+        assert f"L3 {l3.read_text().strip()}" in got, got
+
+
 def test_accuracy_two_point_sweep(out):
     bench("accuracy", "--dt-fractions", "0.1,0.3", "--g-scales", 1, "--precision", "f64", "--ref-fraction", 0.05,
           "--out", out)
