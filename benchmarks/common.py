@@ -61,8 +61,8 @@ def sync():
 # --------------------------------------------------------------------------------------------- machine
 def cpu_model() -> str:
     """The CPU's model name, with its family/model numbers and cache sizes where Linux says them:
-    two machines may share a name (sessions 9-15 and 16 both read "AMD EPYC", with L3 32 MB and
-    8 MB), and their timings do not compare."""
+    two machines may share a name (the project's 2-core machine has read "AMD EPYC" with an L3 of
+    32 MB and, later, of 8 MB), and their timings do not compare."""
     name, fields = None, {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
