@@ -1,0 +1,249 @@
+"""``python -m benchmarks knobs``: run time against error of the default spreading case, over seeds (issue 6).
+
+One run of the default spreading case cannot show the error a speed knob costs: shifting one particle by
+1 pm at the start of the pass moves the indices by 1-62 % (``python -m benchmarks sleep --chaos``), so a
+knob's effect is measured as a difference of ensemble means. Each setting of ``--knobs`` (for example
+``dt_fraction=0.35`` or ``precision=f32``; settings separated by ``;``) runs the default case for
+``--seeds`` powder packings with sleeping off, and each run is paired by seed with the pooled run of the
+default setting without sleeping (``benchmarks/data/sleep_ensemble.csv``, the no-sleep arm of
+``python -m benchmarks sleep``: 156 seeds). Reported per setting and index:
+
+* the paired difference (setting - default, same seed) in % of the default's mean, with its 95 %
+  confidence interval (Student t over the seeds) and the verdict ("within 1 %", "differs", "not resolved");
+* the cost: the setting's mean pass wall time over that of the default runs of the same source tree
+  (runs of one session on one machine: ``--check`` re-runs the default for that, and to show that this tree
+  gives the pooled runs' bits, which is what lets its runs pair with them);
+* for a dt setting (only ``dt_fraction`` changed, f != f0 = the default's), a bound on the error that the
+  default's own dt carries against dt -> 0: if the error grows as C dt^p with p >= 1, then
+  |E(f0)| <= f0 / |f - f0| x |E(f) - E(f0)|, and "bound" takes the far end of the 95 % interval.
+  Two dt settings whose bounds agree are the check of that assumption. A coarse dt gives the tighter
+  bound at a lower cost: at f = 0.35 the factor is 0.75, at f = 0.1 it is 3.
+
+The whole case runs at the setting: the supply is settled at it as well (the supply cache is keyed by dt
+and precision). Cases run through the study layer's case runner (a local pool of one-thread workers;
+finished cases are kept under ``--out``/knob_cases, so an interrupted benchmark resumes; ``--collect`` pools
+what it finished). Every finished case is appended to the pool with its ensemble key and tree.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+
+import numpy as np
+
+from benchmarks import common, sleep
+
+NAME = "knobs"
+INDICES = sleep.INDICES
+CASE_S = 240.0  # one default case without sleeping on one thread (s), for the duration estimate
+
+
+def add_arguments(p: argparse.ArgumentParser):
+    p.add_argument("--knobs", default="dt_fraction=0.35;dt_fraction=0.25;precision=f32",
+                   help="settings, ';' between settings, each key=value,... of SpreadConfig")
+    p.add_argument("--seeds", type=int, default=6, help="powder packings per setting (seeds K..K+N-1)")
+    p.add_argument("--first-seed", type=int, default=0, help="first seed K")
+    p.add_argument("--check", type=int, default=2, metavar="K",
+                   help="re-run the default (no sleeping) for the first K seeds on this tree: links the tree "
+                        "to the pooled runs and times the default beside the settings")
+    p.add_argument("--pool", default=str(sleep.POOL), metavar="CSV", help="ensemble CSV (the default's runs)")
+    p.add_argument("--tree", default=None, help="source-tree label stored with pooled cases (default: git commit)")
+    p.add_argument("--set", default="", help="SpreadConfig overrides of the default case, key=value,...")
+    p.add_argument("--workers", type=int, default=None, help="local pool size (default: CPU count)")
+    p.add_argument("--collect", action="store_true", help="pool the finished cases only, run nothing")
+    p.add_argument("--out", default=None, help="output folder (default benchmarks/out)")
+    p.add_argument("--record", action="store_true", help="update this benchmark's section of RESULTS.md")
+    p.add_argument("--results", default=None, help="RESULTS.md to update (default benchmarks/RESULTS.md)")
+    p.add_argument("--section", default=None, help="RESULTS.md section name (default: knobs)")
+    p.add_argument("--dry-run", action="store_true", help="print the cases and the expected duration only")
+
+
+def parse_knobs(text: str) -> list[dict]:
+    """``"dt_fraction=0.35;precision=f32"`` -> [{dt_fraction: 0.35}, {precision: 'f32'}] (unknown keys refused)."""
+    out = [sleep.parse_overrides(part) for part in text.split(";") if part.strip()]
+    if not out:
+        raise common.ArgumentError("--knobs: no setting; allowed: key=value,... of SpreadConfig, ';' between")
+    return out
+
+
+def label(knob: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in knob.items())
+
+
+def default_params(overrides: dict, seed: int) -> dict:
+    """The default case without sleeping for ``seed``: the pooled no-sleep arm's params."""
+    return sleep.case_params(1, overrides, first_seed=seed)[1]
+
+
+def knob_params(overrides: dict, knob: dict, seed: int) -> dict:
+    from taichi_dem.scenes.spreading import SpreadConfig
+
+    d = {**default_params(overrides, seed), **knob}
+    return {k: v for k, v in SpreadConfig(**d).validate().to_dict().items() if v is not None}
+
+
+def default_ensemble(overrides: dict) -> str:
+    """The pooled default family's key (sleep.py keys a family by its sleeping arm's params)."""
+    return sleep.ensemble_key(sleep.case_params(1, overrides)[0])
+
+
+def pairs_for(rows: list[dict], knob_ens: str, ref_ens: str) -> list[tuple[dict, dict]]:
+    """(setting's run, default's run) per seed: each setting run (first in file order per seed) with the
+    pooled no-sleep, unshifted run of the same seed from a tree of its tree class (``sleep.tree_classes``
+    over the default family: trees shown to give the same bits)."""
+    family = [r for r in rows if r["ensemble"] == ref_ens]
+    cls, _ = sleep.tree_classes(family)
+    ref: dict[int, dict[str, dict]] = {}
+    for r in family:
+        if not r["sleeping"] and not r["shifted"]:
+            ref.setdefault(int(r["seed"]), {}).setdefault(cls[r["tree"]], r)
+    out, seen = [], set()
+    for r in rows:
+        seed = int(r["seed"])
+        if r["ensemble"] != knob_ens or seed in seen:
+            continue
+        m = ref.get(seed, {}).get(cls.get(r["tree"], r["tree"]))
+        if m is not None:
+            seen.add(seed)
+            out.append((r, m))
+    return out
+
+
+def cost_ratio(rows: list[dict], knob_ens: str, ref_ens: str) -> tuple[float, int, int]:
+    """Mean pass time of the setting's runs over the default's no-sleep runs, over the trees that ran
+    both (one session, one machine). Returns (ratio, setting runs, default runs)."""
+    a = [r for r in rows if r["ensemble"] == knob_ens]
+    b = [r for r in rows if r["ensemble"] == ref_ens and not r["sleeping"] and not r["shifted"]]
+    both = {r["tree"] for r in a} & {r["tree"] for r in b}
+    ta = [r["pass_wall_time_s"] for r in a if r["tree"] in both]
+    tb = [r["pass_wall_time_s"] for r in b if r["tree"] in both]
+    if not ta or not tb:
+        return math.nan, 0, 0
+    return float(np.mean(ta) / np.mean(tb)), len(ta), len(tb)
+
+
+def dt_bound_factor(knob: dict, f0: float) -> float:
+    """f0 / |f - f0| for a setting that changes dt_fraction only, else nan."""
+    if set(knob) != {"dt_fraction"} or float(knob["dt_fraction"]) == f0:
+        return math.nan
+    return f0 / abs(float(knob["dt_fraction"]) - f0)
+
+
+def analyse(rows: list[dict], knobs: list[dict], overrides: dict) -> list[dict]:
+    from taichi_dem.scenes.spreading import SpreadConfig
+
+    f0 = SpreadConfig(**overrides).dt_fraction if "dt_fraction" in overrides else SpreadConfig().dt_fraction
+    ref_ens = default_ensemble(overrides)
+    out = []
+    for knob in knobs:
+        ens = sleep.ensemble_key(knob_params(overrides, knob, 0))
+        pairs = pairs_for(rows, ens, ref_ens)
+        ratio, n_a, n_b = cost_ratio(rows, ens, ref_ens)
+        fac = dt_bound_factor(knob, f0)
+        for key, name in INDICES:
+            row = dict(setting=label(knob), index=name, seeds=len(pairs), cost=ratio, timed=f"{n_a}/{n_b}")
+            if len(pairs) >= 2:
+                p = sleep._paired(pairs, key)
+                row.update(mean_knob=p["mean_a"], mean_default=p["mean_b"], diff_pct=p["diff_pct"],
+                           ci_lo_pct=p["ci_lo_pct"], ci_hi_pct=p["ci_hi_pct"], verdict=p["verdict"],
+                           bound_pct=fac * max(abs(p["ci_lo_pct"]), abs(p["ci_hi_pct"])))
+            out.append(row)
+    return out
+
+
+COLUMNS = [("setting", "setting", "s"), ("index", "index", "s"), ("seeds", "seeds", "d"),
+           ("mean_knob", "mean, setting", ".4g"), ("mean_default", "mean, default", ".4g"),
+           ("diff_pct", "paired diff %", "+.2f"), ("ci_lo_pct", "95% CI lo %", "+.2f"),
+           ("ci_hi_pct", "95% CI hi %", "+.2f"), ("verdict", "verdict", "s"), ("cost", "pass time / default", ".2f"),
+           ("timed", "runs timed", "s"), ("bound_pct", "bound on default's dt error %", ".2f")]
+
+
+def figure(rows: list[dict], out):
+    """One panel per index: paired difference (95 % interval) against the cost, each knob a curve."""
+    have = [r for r in rows if math.isfinite(r.get("diff_pct", math.nan)) and math.isfinite(r.get("cost", math.nan))]
+    if not have:
+        return []
+    plt = common.plt()
+    fig, axes = plt.subplots(1, len(INDICES), figsize=(4 * len(INDICES), 3.6))
+    for ax, (_, name) in zip(axes, INDICES):
+        pts = [r for r in have if r["index"] == name]
+        for knob in sorted({r["setting"].split("=")[0] for r in pts}):
+            c = sorted(((r["cost"], r["diff_pct"], r["ci_lo_pct"], r["ci_hi_pct"], r["setting"]) for r in pts
+                        if r["setting"].split("=")[0] == knob))
+            x, y = [1.0] + [t[0] for t in c], [0.0] + [t[1] for t in c]
+            lo = [0.0] + [t[1] - t[2] for t in c]
+            hi = [0.0] + [t[3] - t[1] for t in c]
+            ax.errorbar(x, y, yerr=[lo, hi], fmt="o-", capsize=3, label=knob)
+            for t in c:
+                ax.annotate(t[4].split("=", 1)[-1], (t[0], t[1]), fontsize=6, textcoords="offset points",
+                            xytext=(4, 3))
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.axhspan(-1.0, 1.0, color="g", alpha=0.08)
+        ax.set_xlabel("pass wall time / default")
+        ax.set_ylabel(f"{name}: setting - default (%)")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("default spreading case: paired difference (95 % interval) against cost; default at (1, 0)")
+    fig.tight_layout()
+    p = out / "knobs_spread.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return [p]
+
+
+def run(args, argv=None) -> int:
+    from taichi_dem.study import runner
+
+    overrides = sleep.parse_overrides(args.set)
+    knobs = parse_knobs(args.knobs)
+    if args.seeds < 1 or args.first_seed < 0 or args.check < 0:
+        raise common.ArgumentError("--seeds >= 1, --first-seed >= 0 and --check >= 0")
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    params = [default_params(overrides, s) for s in seeds[:args.check]]
+    n_check = len(params)
+    params += [knob_params(overrides, k, s) for s in seeds for k in knobs]  # by seed: an interrupted run is balanced
+    workers = args.workers or max(1, os.cpu_count() or 1)
+    cost = sum(0.15 / p.get("dt_fraction", 0.15) for p in params) * CASE_S / workers
+    print(f"knobs: {len(params)} spreading cases ({len(knobs)} settings x seeds {seeds.start}..{seeds.stop - 1}, "
+          f"{n_check} default re-runs), {workers} workers; "
+          f"{'collecting finished cases only' if args.collect else f'expected duration ~{common.hms(cost)}'}")
+    if args.dry_run:
+        return 0
+    out = common.out_dir(args.out)
+    info = common.machine_info("cpu")
+    t0 = time.perf_counter()
+    store = out / "knob_cases"
+    cases = (sleep._collect(params, store) if args.collect else
+             runner.run_cases(params, store, runner.SPREAD_CASE, workers=workers, progress=True,
+                              description="spreading knobs").cases)
+    for c in cases:
+        if c.result is None and not args.collect:
+            print(f"  case {c.params.get('seed')} {c.params.get('dt_fraction')} {c.params.get('precision')}: "
+                  f"{c.status}: {c.error}")
+    tree = args.tree or sleep.tree_id()
+    ref_ens = default_ensemble(overrides)
+    new = [sleep.pool_row(ref_ens if i < n_check else sleep.ensemble_key(c.params), tree, c.params, c.result)
+           for i, c in enumerate(cases) if c.result is not None]
+    pool = sleep.read_pool(args.pool)
+    merged = sleep.merge_pool(pool, new)
+    sleep.write_pool(args.pool, merged)
+    cls, conflicts = sleep.tree_classes([r for r in merged if r["ensemble"] == ref_ens])
+    linked = [t for t in cls if cls[t] == cls.get(tree) and t != tree]
+    print(f"tree {tree}: same bits as {', '.join(linked) or 'no other tree (yet)'}"
+          f"{f'; re-runs differ between trees {conflicts}' if conflicts else ''}")
+    print(f"pool: {len(merged) - len(pool)} cases added to {args.pool} ({len(merged)} in all)")
+    rows = analyse(merged, knobs, overrides)
+    common.print_table(rows, COLUMNS, "Each setting against the default (no sleeping), paired by seed")
+    paths = [common.write_csv(out / "knobs_spread.csv", rows), *figure(rows, out)]
+    print("".join(f"\nwrote {p}" for p in paths))
+    print(f"done in {common.hms(time.perf_counter() - t0)}")
+    if args.record:
+        body = [__doc__.split("\n\n")[1].replace("``", "`"), "", common.markdown_table(rows, COLUMNS), "",
+                f"Pooled in `{sleep._repo_path(args.pool)}`; this tree ({tree}) gives the same bits as "
+                f"{', '.join(linked) or 'no pooled tree'}. Figure `benchmarks/out/knobs_spread.png`."]
+        p = common.update_results(args.section or NAME, "Run time against error: the default spreading case, "
+                                  "over seeds", "\n".join(body), info, common.command_line(NAME, argv), args.results)
+        print(f"recorded in {p}")
+    return 0 if args.collect or all(c.result is not None for c in cases) else 1
