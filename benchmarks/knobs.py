@@ -46,8 +46,8 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--seeds", type=int, default=6, help="powder packings per setting (seeds K..K+N-1)")
     p.add_argument("--first-seed", type=int, default=0, help="first seed K")
     p.add_argument("--check", type=int, default=2, metavar="K",
-                   help="re-run the default (no sleeping) for the first K seeds on this tree: links the tree "
-                        "to the pooled runs and times the default beside the settings")
+                   help="re-run the default (no sleeping) for K seeds spread over the range, on this tree: links "
+                        "the tree to the pooled runs and times the default beside the settings")
     p.add_argument("--pool", default=str(sleep.POOL), metavar="CSV", help="ensemble CSV (the default's runs)")
     p.add_argument("--tree", default=None, help="source-tree label stored with pooled cases (default: git commit)")
     p.add_argument("--set", default="", help="SpreadConfig overrides of the default case, key=value,...")
@@ -58,6 +58,12 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--results", default=None, help="RESULTS.md to update (default benchmarks/RESULTS.md)")
     p.add_argument("--section", default=None, help="RESULTS.md section name (default: knobs)")
     p.add_argument("--dry-run", action="store_true", help="print the cases and the expected duration only")
+
+
+def check_seeds(seeds: range, k: int) -> list[int]:
+    """``k`` seeds of ``seeds`` spread evenly from the first one on (the default's re-runs)."""
+    k = min(k, len(seeds))
+    return sorted({seeds[(i * len(seeds)) // k] for i in range(k)}) if k else []
 
 
 def parse_knobs(text: str) -> list[dict]:
@@ -201,9 +207,13 @@ def run(args, argv=None) -> int:
     if args.seeds < 1 or args.first_seed < 0 or args.check < 0:
         raise common.ArgumentError("--seeds >= 1, --first-seed >= 0 and --check >= 0")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    params = [default_params(overrides, s) for s in seeds[:args.check]]
-    n_check = len(params)
-    params += [knob_params(overrides, k, s) for s in seeds for k in knobs]  # by seed: an interrupted run is balanced
+    checks = check_seeds(seeds, args.check)
+    params, is_check = [], []
+    for s in seeds:  # by seed: an interrupted run is balanced, and the default's re-runs are timed throughout
+        todo = ([default_params(overrides, s)] if s in checks else []) + [knob_params(overrides, k, s) for k in knobs]
+        params += todo
+        is_check += [True] * (s in checks) + [False] * len(knobs)
+    n_check = len(checks)
     workers = args.workers or max(1, os.cpu_count() or 1)
     cost = sum(0.15 / p.get("dt_fraction", 0.15) for p in params) * CASE_S / workers
     print(f"knobs: {len(params)} spreading cases ({len(knobs)} settings x seeds {seeds.start}..{seeds.stop - 1}, "
@@ -224,8 +234,8 @@ def run(args, argv=None) -> int:
                   f"{c.status}: {c.error}")
     tree = args.tree or sleep.tree_id()
     ref_ens = default_ensemble(overrides)
-    new = [sleep.pool_row(ref_ens if i < n_check else sleep.ensemble_key(c.params), tree, c.params, c.result)
-           for i, c in enumerate(cases) if c.result is not None]
+    new = [sleep.pool_row(ref_ens if check else sleep.ensemble_key(c.params), tree, c.params, c.result)
+           for check, c in zip(is_check, cases) if c.result is not None]
     pool = sleep.read_pool(args.pool)
     merged = sleep.merge_pool(pool, new)
     sleep.write_pool(args.pool, merged)
