@@ -330,3 +330,62 @@ def test_tiled_bed_has_the_small_beds_neighbours():
     r = np.sort(np.linalg.norm(d, axis=1))
     assert len(r) == m * m * len(r0) > 0
     np.testing.assert_allclose(r, np.repeat(r0, m * m), rtol=0, atol=1e-12 * L)
+
+
+def _knob_row(ens, tree, seed, d=300.0, t=60.0, n=900, sleeping=False):
+    from benchmarks import sleep
+
+    m = {"apparent_density_kg_m3": d, "density_std_kg_m3": 30.0, "roughness_um": 31.0, "coverage": 0.96,
+         "pass_wall_time_s": t, "n_particles": n}
+    return sleep.pool_row(ens, tree, {"seed": seed, "sleep_speed_mm_s": 0.2 if sleeping else 0.0}, m)
+
+
+def test_knobs_pair_setting_runs_with_the_default_of_a_linked_tree_only():
+    """A setting's run (ensemble K, tree T) pairs with the pooled default's no-sleep run of its seed only
+    when T is shown to give the pooled tree's bits (a re-run of the default on T); the sleeping arm and
+    other seeds never pair; the cost compares runs of one tree only."""
+    from benchmarks import knobs
+
+    pooled = [_knob_row("E", "A", 0, 300.0), _knob_row("E", "A", 0, 310.0, sleeping=True),
+              _knob_row("E", "A", 1, 320.0), _knob_row("E", "A", 2, 330.0)]
+    runs = [_knob_row("K", "T", 0, 303.0, t=30.0), _knob_row("K", "T", 1, 316.8, t=30.0),
+            _knob_row("K", "T", 5, 999.0, t=30.0)]
+    assert knobs.pairs_for(pooled + runs, "K", "E") == []  # T not linked to A
+    check = _knob_row("E", "T", 2, 330.0, t=60.0)  # the default re-run on T: the same bits as A's
+    pairs = knobs.pairs_for(pooled + runs + [check], "K", "E")
+    assert [(k["seed"], d["seed"], d["tree"]) for k, d in pairs] == [(0, 0, "A"), (1, 1, "A")]
+    assert knobs.cost_ratio(pooled + runs + [check], "K", "E") == (0.5, 3, 1)
+    bad = _knob_row("E", "T", 2, 331.0)  # a re-run that differs: T stays alone
+    assert knobs.pairs_for(pooled + runs + [bad], "K", "E") == []
+    from benchmarks import sleep
+
+    p = sleep._paired(pairs, "apparent_density_kg_m3")
+    assert p["diff_pct"] == pytest.approx(100 * (3.0 - 3.2) / 310.0 / 2)
+
+
+def test_knobs_dt_bound_and_check_seeds():
+    from benchmarks import knobs
+
+    assert knobs.dt_bound_factor({"dt_fraction": 0.35}, 0.15) == pytest.approx(0.75)
+    assert knobs.dt_bound_factor({"dt_fraction": 0.1}, 0.15) == pytest.approx(3.0)
+    assert math.isnan(knobs.dt_bound_factor({"precision": "f32"}, 0.15))
+    assert math.isnan(knobs.dt_bound_factor({"dt_fraction": 0.35, "precision": "f32"}, 0.15))
+    assert knobs.check_seeds(range(0, 40), 5) == [0, 8, 16, 24, 32]
+    assert knobs.check_seeds(range(3, 5), 5) == [3, 4] and knobs.check_seeds(range(9), 0) == []
+    assert knobs.parse_knobs("dt_fraction=0.35; precision=f32") == [{"dt_fraction": 0.35}, {"precision": "f32"}]
+
+
+def test_knobs_tiny(out):
+    tiny = ("vs_mm_s=300,roller_diameter_mm=4,length_mm=0.3,supply_length_mm=0.5,heap_height_um=300,"
+            f"settle_steps=4000,checkpoint_interval=0,cache_dir={out / 'knob_cache'}")
+    pool = out / "knob_pool.csv"
+    text = bench("knobs", "--seeds", 2, "--check", 2, "--knobs", "dt_fraction=0.3", "--workers", 2, "--out", out,
+                 "--set", tiny, "--pool", pool, "--tree", "t1", timeout=900)
+    pooled = rows(pool)
+    assert sorted((int(x["seed"]), x["ensemble"] == pooled[0]["ensemble"]) for x in pooled) == [
+        (0, False), (0, True), (1, False), (1, True)]
+    r = rows(out / "knobs_spread.csv")
+    assert [x["index"] for x in r] == ["density", "density std", "Ra", "coverage"]
+    assert all(int(x["seeds"]) == 2 for x in r) and float(r[0]["cost"]) > 0.0  # timed: one tree ran both
+    assert math.isfinite(float(r[0]["bound_pct"]))  # a dt setting carries a bound
+    assert "paired diff" in text and (out / "knobs_spread.png").exists()
