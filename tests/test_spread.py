@@ -84,8 +84,37 @@ def test_tiny_spread_end_to_end(ti_cpu, tmp_path):
     assert len([f for f in os.listdir(os.path.join(out, "frames")) if f.endswith(".vtp")]) >= 4
     saved = json.load(open(os.path.join(out, "metrics.json")))
     for k in ("apparent_density_kg_m3", "density_std_kg_m3", "roughness_um", "coverage", "n_particles",
-              "steps", "simulated_time_s", "wall_time_s", "particle_steps_per_s"):
+              "steps", "simulated_time_s", "wall_time_s", "particle_steps_per_s", "layer_height_um",
+              "layer_density_kg_m3"):
         assert k in saved
+    # mass below the mean surface <= mass below the gap
+    assert 0 < m["layer_height_um"] and m["layer_density_kg_m3"] * m["layer_height_um"] <= \
+        m["apparent_density_kg_m3"] * c.gap_um * (1 + 1e-9)
     assert m["coverage"] > 0.5           # the pass left a layer in the formation zone
     assert 100 < m["apparent_density_kg_m3"] < 1000 * np.pi / 6 * 1.2
     assert len(os.listdir(tmp_path / "cache")) == 1  # settled supply cached
+
+
+def test_layer_density_recovers_a_lattice_that_the_gap_density_dilutes():
+    """Two simple-cubic layers (packing pi/6) under a gap twice their height: eq. 15 over the gap gives half
+    the lattice's density exactly; over the layer's mean surface height it gives the lattice's density,
+    raised a little because the caps above the mean surface are sparser than the layer's mean, and at most
+    by the ratio of the layer's top to that height (mass below it <= all the mass)."""
+    from types import SimpleNamespace
+
+    from taichi_dem.scenes.spreading import measure
+
+    r, rho = 25e-6, 1000.0
+    L, W = 40 * r, 4 * r
+    g = np.mgrid[0:20, 0:2, 0:2].reshape(3, -1).T
+    pos = (g * 2 * r + r).astype(float)
+    sim = SimpleNamespace(state=lambda: {"position": pos, "radius": np.full(len(pos), r),
+                                         "material": np.zeros(len(pos), int)},
+                          model=SimpleNamespace(materials=[SimpleNamespace(density=rho)]))
+    lay = SimpleNamespace(x_f0=0.0, x_f1=L, width=W, gap=8 * r)
+    m = measure(sim, lay)
+    lattice = rho * np.pi / 6
+    assert m["apparent_density_kg_m3"] == pytest.approx(lattice / 2, rel=1e-6)
+    h = m["layer_height_um"] * 1e-6
+    assert 3 * r < h < 4 * r
+    assert lattice < m["layer_density_kg_m3"] < lattice * 4 * r / h

@@ -302,9 +302,16 @@ def measure(sim, lay: Layout) -> dict:
     rho = np.array([m.density for m in sim.model.materials])[s["material"]]
     region = ((lay.x_f0, 0.0, 0.0), (lay.x_f1, lay.width, lay.gap))
     q = metrics.bed_quality(s["position"], s["radius"], rho, region, period_y=lay.width)
+    # the layer's own density: eq. 15 up to its mean surface height instead of the gap (the spread
+    # layer is thinner than the gap; an experiment's box of many layers measures the bed, not the gap)
+    h = max(float(q["mean_height"]), 1e-9)
+    dm = metrics.density_map(s["position"], s["radius"], rho, ((lay.x_f0, 0.0, 0.0), (lay.x_f1, lay.width, h)),
+                             period_y=lay.width)
     return dict(apparent_density_kg_m3=float(q["apparent_density"]),
                 density_std_kg_m3=float(q["density_std"]),
-                roughness_um=float(q["roughness_ra"]) * 1e6, coverage=float(q["coverage"]))
+                roughness_um=float(q["roughness_ra"]) * 1e6, coverage=float(q["coverage"]),
+                layer_height_um=h * 1e6,
+                layer_density_kg_m3=float(dm["mass"].sum() / (dm["cell_volume"] * dm["mass"].size)))
 
 
 def run_spread_case(params: dict, out_dir: str) -> dict:
