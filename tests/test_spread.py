@@ -118,3 +118,18 @@ def test_layer_density_recovers_a_lattice_that_the_gap_density_dilutes():
     h = m["layer_height_um"] * 1e-6
     assert 3 * r < h < 4 * r
     assert lattice < m["layer_density_kg_m3"] < lattice * 4 * r / h
+
+
+def test_shear_modulus_scale_softens_the_powder_and_stretches_the_default_dt(ti_cpu, tmp_path):
+    """Stiffness scaling: G x 0.01 gives the powder 0.61 MPa and, at the same fraction of the Rayleigh
+    time (which goes as G^-1/2), a dt 10 times longer; the walls keep their modulus; out of range refused."""
+    from taichi_dem.scenes.spreading import SpreadConfig, build, supply_key
+
+    tiny = dict(vs_mm_s=300, roller_diameter_mm=4, length_mm=0.3, supply_length_mm=0.5, heap_height_um=300,
+                cache_dir=str(tmp_path))
+    sims = [build(SpreadConfig(**tiny, shear_modulus_scale=s).validate(), str(tmp_path))[0] for s in (None, 0.01)]
+    assert [m.shear_modulus for m in sims[1].model.materials] == pytest.approx([0.61e6, 80e9])
+    assert sims[1].dt / sims[0].dt == pytest.approx(10.0, rel=1e-9)
+    assert supply_key(SpreadConfig(**tiny)) != supply_key(SpreadConfig(**tiny, shear_modulus_scale=0.01))
+    with pytest.raises(ValueError, match=r"shear_modulus_scale must be in \[0.0001, 10\]"):
+        SpreadConfig(shear_modulus_scale=0.0).validate()

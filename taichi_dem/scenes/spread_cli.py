@@ -17,6 +17,9 @@ FLAGS = [  # flag, config key, type, help
     ("--sleep-speed", "sleep_speed_mm_s", float, "particles slower than this in mm/s for 2000 steps sleep; "
      "0 = never (default 0.2: the default pass 1.13x faster, indices within 0.3 %%, benchmarks/RESULTS.md; "
      "above ~0.8, |g| x 2000 steps x dt here, a falling particle can sleep in mid-air)"),
+    ("--shear-modulus-scale", "shear_modulus_scale", float, "powder shear modulus x this (stiffness scaling, "
+     "1e-4 to 10; dt grows as its -1/2 power; default 1 = Table 1's 61 MPa; error it costs: "
+     "python -m benchmarks knobs)"),
     ("--pair-list", "pair_list", str, "contact pair list: auto (default: colored on a CPU, full on a GPU), "
      "full (gather), half (atomics) or colored"),
 ]

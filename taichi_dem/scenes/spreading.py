@@ -53,6 +53,7 @@ RANGES = {
     "frames": (0, 10000, ""),
     "checkpoint_interval": (0, 10**9, "steps"),
     "chaos_shift_nm": (0.0, 1e6, "nm"),
+    "shear_modulus_scale": (1e-4, 10.0, "(x Table 1's 61 MPa)"),
 }
 
 
@@ -101,6 +102,7 @@ class SpreadConfig:
     checkpoint_interval: int = 100000
     cache_dir: str = "runs/.supply_cache"
     chaos_shift_nm: float | None = None  # diagnostic: shift the highest particle by this at the pass start
+    shear_modulus_scale: float | None = None  # powder G x this (stiffness scaling); None = Table 1's 61 MPa
 
     def validate(self) -> "SpreadConfig":
         for key, (lo, hi, unit) in RANGES.items():
@@ -146,8 +148,10 @@ class SpreadConfig:
         return cls(**d).validate()
 
 
-def table1_materials(cohesion=True, hamaker_scale=1.0, model_kw=None):
-    """Table 1 powder (PA3200) and steel with their pair parameters.
+def table1_materials(cohesion=True, hamaker_scale=1.0, model_kw=None, shear_modulus_scale=1.0):
+    """Table 1 powder (PA3200) and steel with their pair parameters; the powder's shear modulus
+    times ``shear_modulus_scale`` (stiffness scaling: the Rayleigh time, and so the default dt, grow as
+    its -1/2 power).
 
     Cohesion: Table 1's Hamaker constants (7.21e-20 J powder-powder, 9.72e-20 J powder-wall)
     with Z0 = 0.4 nm give smooth-sphere pull-off forces F0 = A R*/(6 Z0²) of ~1500 particle
@@ -158,7 +162,7 @@ def table1_materials(cohesion=True, hamaker_scale=1.0, model_kw=None):
     the Bond number scales as 1/D², so finer powders are more cohesive, as the paper observes."""
     import taichi_dem as td
 
-    powder = td.Material("PA3200", density=1000.0, shear_modulus=61e6, poisson=0.35)
+    powder = td.Material("PA3200", density=1000.0, shear_modulus=61e6 * shear_modulus_scale, poisson=0.35)
     steel = td.Material("steel", density=7800.0, shear_modulus=80e9, poisson=0.30)
     kw = dict(rolling="constant_torque", vdw_scale=hamaker_scale) | dict(model_kw or {})
     model = td.ContactModel(**kw)
@@ -218,7 +222,8 @@ def build(c: SpreadConfig, failure_dir="."):
     from ..insertion import random_packing
 
     lay = Layout.of(c)
-    powder, steel, model = table1_materials(c.cohesion, c.hamaker_scale)
+    powder, steel, model = table1_materials(c.cohesion, c.hamaker_scale,
+                                            shear_modulus_scale=c.shear_modulus_scale or 1.0)
     rng = np.random.default_rng(c.seed)
     psd = _size_distribution(c)
     loose = LOOSE
@@ -271,7 +276,8 @@ def supply_key(c: SpreadConfig) -> str:
     keys = ("roller_diameter_mm", "d50_um", "psd", "psd_spread", "gap_um", "supply_length_mm",
             "heap_height_um", "seed", "precision", "dt_fraction", "settle_steps", "length_mm",
             "cohesion", "hamaker_scale", "charge_factor", "pair_list")
-    blob = json.dumps({k: getattr(c, k) for k in keys} | {"width": c.width}, sort_keys=True)
+    extra = {"shear_modulus_scale": c.shear_modulus_scale} if c.shear_modulus_scale is not None else {}
+    blob = json.dumps({k: getattr(c, k) for k in keys} | {"width": c.width} | extra, sort_keys=True)
     if c.psd not in ("normal", "lognormal"):
         blob += hashlib.sha256(open(c.psd, "rb").read()).hexdigest()
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
