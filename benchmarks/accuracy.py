@@ -264,11 +264,7 @@ def impact_figures(rows, out, tol):
             ax.grid(True, which="both", alpha=0.3)
         axes[0].legend(fontsize=7)
         fig.suptitle(f"binary impact {cid} (labels: dt / Rayleigh time)")
-        fig.tight_layout()
-        p = out / f"accuracy_{cid}.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(common.save_figure(fig, out / f"accuracy_{cid}.png"))
     return paths
 
 
@@ -364,11 +360,7 @@ def spread_figure(rows, out):
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle("default spreading case: error vs wall time (labels: dt / Rayleigh time)")
-    fig.tight_layout()
-    p = out / "accuracy_spread.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return [p]
+    return [common.save_figure(fig, out / "accuracy_spread.png")]
 
 
 # --------------------------------------------------------------------------------------------- entry

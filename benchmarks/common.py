@@ -242,6 +242,14 @@ def plt():
     return p
 
 
+def save_figure(fig, path, dpi: int = 110) -> Path:
+    """Lay out, write and close ``fig``; returns ``path``."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt().close(fig)
+    return Path(path)
+
+
 def hms(seconds: float) -> str:
     s = int(round(seconds))
     if s < 90:

@@ -176,32 +176,26 @@ def figure(rows: list[dict], out):
     for ax, (_, name) in zip(axes, INDICES):
         pts = [r for r in have if r["index"] == name]
         for knob in sorted({r["setting"].split("=")[0] for r in pts}):
-            c = sorted(((r["cost"], r["diff_pct"], r["ci_lo_pct"], r["ci_hi_pct"], r["setting"]) for r in pts
-                        if r["setting"].split("=")[0] == knob))
-            x, y = [1.0] + [t[0] for t in c], [0.0] + [t[1] for t in c]
-            lo = [0.0] + [t[1] - t[2] for t in c]
-            hi = [0.0] + [t[3] - t[1] for t in c]
-            ax.errorbar(x, y, yerr=[lo, hi], fmt="o-", capsize=3, label=knob)
+            c = [(r["cost"], r["diff_pct"], r["ci_lo_pct"], r["ci_hi_pct"], r["setting"]) for r in pts
+                 if r["setting"].split("=")[0] == knob]
+            c = sorted(c + [(1.0, 0.0, 0.0, 0.0, "")])  # the default
+            ax.errorbar([t[0] for t in c], [t[1] for t in c], yerr=[[t[1] - t[2] for t in c], [t[3] - t[1] for t in c]],
+                        fmt="o-", capsize=3, label=knob)
             for t in c:
                 ax.annotate(t[4].split("=", 1)[-1], (t[0], t[1]), fontsize=6, textcoords="offset points",
                             xytext=(4, 3))
         ax.axhline(0.0, color="k", lw=0.5)
         ax.axhspan(-1.0, 1.0, color="g", alpha=0.08)
+        ax.set_xscale("log")
         ax.set_xlabel("pass wall time / default")
         ax.set_ylabel(f"{name}: setting - default (%)")
         ax.grid(True, alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle("default spreading case: paired difference (95 % interval) against cost; default at (1, 0)")
-    fig.tight_layout()
-    p = out / "knobs_spread.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return [p]
+    return [common.save_figure(fig, out / "knobs_spread.png")]
 
 
 def run(args, argv=None) -> int:
-    from taichi_dem.study import runner
-
     overrides = sleep.parse_overrides(args.set)
     knobs = parse_knobs(args.knobs)
     if args.seeds < 1 or args.first_seed < 0 or args.check < 0:
@@ -224,10 +218,7 @@ def run(args, argv=None) -> int:
     out = common.out_dir(args.out)
     info = common.machine_info("cpu")
     t0 = time.perf_counter()
-    store = out / "knob_cases"
-    cases = (sleep._collect(params, store) if args.collect else
-             runner.run_cases(params, store, runner.SPREAD_CASE, workers=workers, progress=True,
-                              description="spreading knobs").cases)
+    cases = sleep.run_cases(params, out / "knob_cases", args.collect, workers, "spreading knobs")
     for c in cases:
         if c.result is None and not args.collect:
             print(f"  case {c.params.get('seed')} {c.params.get('dt_fraction')} {c.params.get('precision')}: "

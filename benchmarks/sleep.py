@@ -470,9 +470,19 @@ def _collect(params: list[dict], store_dir) -> list:
     return out
 
 
+def run_cases(params: list[dict], store_dir, collect: bool, workers: int, description: str) -> list:
+    """The cases of ``params`` through the study layer's case runner, or (``collect``) only those
+    already finished in the case store."""
+    from taichi_dem.study import runner
+
+    if collect:
+        return _collect(params, store_dir)
+    return runner.run_cases(params, store_dir, runner.SPREAD_CASE, workers=workers, progress=True,
+                            description=description).cases
+
+
 def run(args, argv=None) -> int:
     from taichi_dem.scenes.spreading import SLEEP_SPEED_MM_S
-    from taichi_dem.study import runner
 
     overrides = parse_overrides(args.set)
     pool = read_pool(args.pool) if args.pool else []
@@ -507,11 +517,7 @@ def run(args, argv=None) -> int:
     out = common.out_dir(args.out)
     info = common.machine_info("cpu")
     t0 = time.perf_counter()
-    if args.collect:
-        cases = _collect(params, out / "sleep_cases")
-    else:
-        cases = runner.run_cases(params, out / "sleep_cases", runner.SPREAD_CASE, workers=workers,
-                                 progress=True, description="sleep on/off").cases
+    cases = run_cases(params, out / "sleep_cases", args.collect, workers, "sleep on/off")
     done = [(int(c.params["seed"]), c.params["sleep_speed_mm_s"] > 0, c.result, bool(c.params.get("chaos_shift_nm")))
             for c in cases if c.result is not None]
     for c in cases:

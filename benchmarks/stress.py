@@ -534,11 +534,7 @@ def figures(traces, out):
         ax.grid(True, alpha=0.3)
         if k in ("dt", "overlap"):
             ax.legend(fontsize=7)
-    fig.tight_layout()
-    p = out / "stress.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return [p]
+    return [common.save_figure(fig, out / "stress.png")]
 
 
 def run(args, argv=None) -> int:

@@ -410,11 +410,7 @@ def figures(rows, out):
     ax.set_title("Settled bed: cost growth with N (x/+ LIGGGHTS 2/1 ranks)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    p = out / "throughput_scaling.png"
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(common.save_figure(fig, out / "throughput_scaling.png", dpi=120))
     ph = [r for r in ok if "t_forces_us" in r]
     if ph:
         fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(ph)), 4))
@@ -430,11 +426,7 @@ def figures(rows, out):
         ax.set_ylabel("ns per particle-step")
         ax.set_title("Time per kernel phase")
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        p = out / "throughput_phases.png"
-        fig.savefig(p, dpi=120)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(common.save_figure(fig, out / "throughput_phases.png", dpi=120))
     return paths
 
 
