@@ -66,6 +66,17 @@ def check_seeds(seeds: range, k: int) -> list[int]:
     return sorted({seeds[(i * len(seeds)) // k] for i in range(k)}) if k else []
 
 
+def plan(overrides: dict, knobs: list[dict], seeds: range, check: int) -> tuple[list[dict], list[bool]]:
+    """The cases in run order, and which are the default's re-runs: seed by seed, so that an interrupted
+    run is balanced and the default's re-runs are timed throughout."""
+    checks = check_seeds(seeds, check)
+    params, is_check = [], []
+    for s in seeds:
+        params += ([default_params(overrides, s)] if s in checks else []) + [knob_params(overrides, k, s) for k in knobs]
+        is_check += [True] * (s in checks) + [False] * len(knobs)
+    return params, is_check
+
+
 def parse_knobs(text: str) -> list[dict]:
     """``"dt_fraction=0.35;precision=f32"`` -> [{dt_fraction: 0.35}, {precision: 'f32'}] (unknown keys refused)."""
     out = [sleep.parse_overrides(part) for part in text.split(";") if part.strip()]
@@ -159,6 +170,41 @@ def analyse(rows: list[dict], knobs: list[dict], overrides: dict) -> list[dict]:
     return out
 
 
+def layer_rows(cases: list, is_check: list[bool], knobs: list[dict]) -> list[dict]:
+    """Per setting (the default's re-runs first): the layer's mean surface height and its own density (eq. 15
+    up to that height, ``taichi_dem.scenes.spreading.measure_bed``) from this run's final checkpoints; means
+    and standard deviations over the runs, unpaired (the pooled runs kept no state)."""
+    from taichi_dem.scenes.spreading import Layout, SpreadConfig, measure_bed, table1_materials
+
+    rho = np.array([m.density for m in table1_materials()[:2]])
+    groups: dict[str, list[dict]] = {"default": []}
+    groups.update({label(k): [] for k in knobs})
+    for check, c in zip(is_check, cases):
+        path = os.path.join(c.out_dir, "checkpoint.npz") if c.out_dir else ""
+        if c.result is None or not os.path.exists(path):
+            continue
+        with np.load(path) as d:
+            pos, rad, mat = d["position"], d["radius"], d["material"]
+        cfg = SpreadConfig.from_dict(dict(c.params))
+        name = "default" if check else next(label(k) for k in knobs if all(cfg.to_dict()[f] == v for f, v in k.items()))
+        groups[name].append(measure_bed(pos, rad, rho[mat], Layout.of(cfg)))
+    out = []
+    for name, ms in groups.items():
+        row = dict(setting=name, runs=len(ms))
+        for key in ("apparent_density_kg_m3", "layer_height_um", "layer_density_kg_m3"):
+            v = np.array([m[key] for m in ms], float)
+            row[key] = float(v.mean()) if len(v) else math.nan
+            row[key + "_sd"] = float(v.std(ddof=1)) if len(v) > 1 else math.nan
+        out.append(row)
+    return out
+
+
+LAYER_COLUMNS = [("setting", "setting", "s"), ("runs", "runs", "d"),
+                 ("apparent_density_kg_m3", "density over the gap", ".1f"),
+                 ("apparent_density_kg_m3_sd", "sd", ".1f"), ("layer_height_um", "layer height µm", ".1f"),
+                 ("layer_height_um_sd", "sd", ".1f"), ("layer_density_kg_m3", "layer density", ".1f"),
+                 ("layer_density_kg_m3_sd", "sd", ".1f")]
+
 COLUMNS = [("setting", "setting", "s"), ("index", "index", "s"), ("seeds", "seeds", "d"),
            ("mean_knob", "mean, setting", ".4g"), ("mean_default", "mean, default", ".4g"),
            ("diff_pct", "paired diff %", "+.2f"), ("ci_lo_pct", "95% CI lo %", "+.2f"),
@@ -201,13 +247,8 @@ def run(args, argv=None) -> int:
     if args.seeds < 1 or args.first_seed < 0 or args.check < 0:
         raise common.ArgumentError("--seeds >= 1, --first-seed >= 0 and --check >= 0")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    checks = check_seeds(seeds, args.check)
-    params, is_check = [], []
-    for s in seeds:  # by seed: an interrupted run is balanced, and the default's re-runs are timed throughout
-        todo = ([default_params(overrides, s)] if s in checks else []) + [knob_params(overrides, k, s) for k in knobs]
-        params += todo
-        is_check += [True] * (s in checks) + [False] * len(knobs)
-    n_check = len(checks)
+    params, is_check = plan(overrides, knobs, seeds, args.check)
+    n_check = sum(is_check)
     workers = args.workers or max(1, os.cpu_count() or 1)
     cost = sum(0.15 / p.get("dt_fraction", 0.15) for p in params) * CASE_S / workers
     print(f"knobs: {len(params)} spreading cases ({len(knobs)} settings x seeds {seeds.start}..{seeds.stop - 1}, "
@@ -237,11 +278,16 @@ def run(args, argv=None) -> int:
     print(f"pool: {len(merged) - len(pool)} cases added to {args.pool} ({len(merged)} in all)")
     rows = analyse(merged, knobs, overrides)
     common.print_table(rows, COLUMNS, "Each setting against the default (no sleeping), paired by seed")
-    paths = [common.write_csv(out / "knobs_spread.csv", rows), *figure(rows, out)]
+    layers = layer_rows(cases, is_check, knobs)
+    common.print_table(layers, LAYER_COLUMNS, "The layer's height and own density (this run's final states)")
+    paths = [common.write_csv(out / "knobs_spread.csv", rows), common.write_csv(out / "knobs_layers.csv", layers),
+             *figure(rows, out)]
     print("".join(f"\nwrote {p}" for p in paths))
     print(f"done in {common.hms(time.perf_counter() - t0)}")
     if args.record:
         body = [__doc__.split("\n\n")[1].replace("``", "`"), "", common.markdown_table(rows, COLUMNS), "",
+                layer_rows.__doc__.split("\n\n")[0].replace("``", "`").replace("\n    ", " "), "",
+                common.markdown_table(layers, LAYER_COLUMNS), "",
                 f"Pooled in `{sleep._repo_path(args.pool)}`; this tree ({tree}) gives the same bits as "
                 f"{', '.join(linked) or 'no pooled tree'}. Figure `benchmarks/out/knobs_spread.png`."]
         p = common.update_results(args.section or NAME, "Run time against error: the default spreading case, "

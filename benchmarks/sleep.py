@@ -466,7 +466,8 @@ def _collect(params: list[dict], store_dir) -> list:
     for p in params:
         key = runner.case_key(p, runner.SPREAD_CASE)
         rec = store.load_result(key)
-        out.append(runner.CaseResult(key, p, "cached" if rec else "missing", rec["result"] if rec else None))
+        out.append(runner.CaseResult(key, p, "cached" if rec else "missing", rec["result"] if rec else None,
+                                     out_dir=store.case_dir(key)))
     return out
 
 

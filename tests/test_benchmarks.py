@@ -389,3 +389,9 @@ def test_knobs_tiny(out):
     assert all(int(x["seeds"]) == 2 for x in r) and float(r[0]["cost"]) > 0.0  # timed: one tree ran both
     assert math.isfinite(float(r[0]["bound_pct"]))  # a dt setting carries a bound
     assert "paired diff" in text and (out / "knobs_spread.png").exists()
+    layers = rows(out / "knobs_layers.csv")  # from the final checkpoints: mass below the mean surface <= all
+    assert [(x["setting"], int(x["runs"])) for x in layers] == [("default", 2), ("dt_fraction=0.3", 2)]
+    for x in layers:
+        h, rho_layer, rho_gap = (float(x[k]) for k in ("layer_height_um", "layer_density_kg_m3",
+                                                        "apparent_density_kg_m3"))
+        assert 0 < h < 200 and rho_layer * h <= rho_gap * 200 * (1 + 1e-9)

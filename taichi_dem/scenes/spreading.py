@@ -302,16 +302,21 @@ def pass_steps(sim, roller, c: SpreadConfig, lay: Layout) -> int:
 
 
 def measure(sim, lay: Layout) -> dict:
-    from .. import metrics
-
     s = sim.state()
     rho = np.array([m.density for m in sim.model.materials])[s["material"]]
+    return measure_bed(s["position"], s["radius"], rho, lay)
+
+
+def measure_bed(position, radius, density, lay: Layout) -> dict:
+    """The formation zone's indices (eq. 15-18, coverage) and the layer's height and own density."""
+    from .. import metrics
+
     region = ((lay.x_f0, 0.0, 0.0), (lay.x_f1, lay.width, lay.gap))
-    q = metrics.bed_quality(s["position"], s["radius"], rho, region, period_y=lay.width)
+    q = metrics.bed_quality(position, radius, density, region, period_y=lay.width)
     # the layer's own density: eq. 15 up to its mean surface height instead of the gap (the spread
     # layer is thinner than the gap; an experiment's box of many layers measures the bed, not the gap)
     h = max(float(q["mean_height"]), 1e-9)
-    dm = metrics.density_map(s["position"], s["radius"], rho, ((lay.x_f0, 0.0, 0.0), (lay.x_f1, lay.width, h)),
+    dm = metrics.density_map(position, radius, density, ((lay.x_f0, 0.0, 0.0), (lay.x_f1, lay.width, h)),
                              period_y=lay.width)
     return dict(apparent_density_kg_m3=float(q["apparent_density"]),
                 density_std_kg_m3=float(q["density_std"]),
