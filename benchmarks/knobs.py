@@ -4,7 +4,9 @@ One run of the default spreading case cannot show the error a speed knob costs: 
 1 pm at the start of the pass moves the indices by 1-62 % (``python -m benchmarks sleep --chaos``), so a
 knob's effect is measured as a difference of ensemble means. Each setting of ``--knobs`` (for example
 ``dt_fraction=0.35`` or ``precision=f32``; settings separated by ``;``) runs the default case for
-``--seeds`` powder packings with sleeping off, and each run is paired by seed with the pooled run of the
+``--seeds`` powder packings with sleeping off (``shear_modulus_scale=0.1`` is the stiffness scaling of
+common DEM practice: the powder's G x 0.1, and so a dt 3.2 times longer at the same fraction of the
+Rayleigh time), and each run is paired by seed with the pooled run of the
 default setting without sleeping (``benchmarks/data/sleep_ensemble.csv``, the no-sleep arm of
 ``python -m benchmarks sleep``: 156 seeds). Reported per setting and index:
 
@@ -37,11 +39,12 @@ from benchmarks import common, sleep
 
 NAME = "knobs"
 INDICES = sleep.INDICES
-CASE_S = 240.0  # one default case without sleeping on one thread (s), for the duration estimate
+CASE_S = 300.0  # one default case without sleeping on one thread (s; session 17's machine), for the estimate
 
 
 def add_arguments(p: argparse.ArgumentParser):
-    p.add_argument("--knobs", default="dt_fraction=0.35;dt_fraction=0.25;precision=f32",
+    p.add_argument("--knobs", default="dt_fraction=0.35;dt_fraction=0.25;precision=f32;shear_modulus_scale=0.1;"
+                   "shear_modulus_scale=0.01",
                    help="settings, ';' between settings, each key=value,... of SpreadConfig")
     p.add_argument("--seeds", type=int, default=6, help="powder packings per setting (seeds K..K+N-1)")
     p.add_argument("--first-seed", type=int, default=0, help="first seed K")
@@ -250,7 +253,7 @@ def run(args, argv=None) -> int:
     params, is_check = plan(overrides, knobs, seeds, args.check)
     n_check = sum(is_check)
     workers = args.workers or max(1, os.cpu_count() or 1)
-    cost = sum(0.15 / p.get("dt_fraction", 0.15) for p in params) * CASE_S / workers
+    cost = sum(0.15 / p["dt_fraction"] * math.sqrt(p.get("shear_modulus_scale") or 1.0) for p in params) * CASE_S / workers
     print(f"knobs: {len(params)} spreading cases ({len(knobs)} settings x seeds {seeds.start}..{seeds.stop - 1}, "
           f"{n_check} default re-runs), {workers} workers; "
           f"{'collecting finished cases only' if args.collect else f'expected duration ~{common.hms(cost)}'}")
