@@ -12,7 +12,7 @@ default setting without sleeping (``benchmarks/data/sleep_ensemble.csv``, the no
 
 * the paired difference (setting - default, same seed) in % of the default's mean, with its 95 %
   confidence interval (Student t over the seeds) and the verdict ("within 1 %", "differs", "not resolved");
-* the cost: the setting's mean pass wall time over that of the default runs of the same source tree
+* the cost: the setting's median pass wall time over that of the default runs of the same source tree
   (runs of one session on one machine: ``--check`` re-runs the default for that, and to show that this tree
   gives the pooled runs' bits, which is what lets its runs pair with them);
 * for a dt setting (only ``dt_fraction`` changed, f != f0 = the default's), a bound on the error that the
@@ -132,8 +132,9 @@ def pairs_for(rows: list[dict], knob_ens: str, ref_ens: str) -> list[tuple[dict,
 
 
 def cost_ratio(rows: list[dict], knob_ens: str, ref_ens: str) -> tuple[float, int, int]:
-    """Mean pass time of the setting's runs over the default's no-sleep runs, over the trees that ran
-    both (one session, one machine). Returns (ratio, setting runs, default runs)."""
+    """Median pass time of the setting's runs over that of the default's no-sleep runs, over the trees
+    that ran both (one session, one machine; medians, so that a run slowed by other work on the machine
+    does not set the ratio). Returns (ratio, setting runs, default runs)."""
     a = [r for r in rows if r["ensemble"] == knob_ens]
     b = [r for r in rows if r["ensemble"] == ref_ens and not r["sleeping"] and not r["shifted"]]
     both = {r["tree"] for r in a} & {r["tree"] for r in b}
@@ -141,7 +142,7 @@ def cost_ratio(rows: list[dict], knob_ens: str, ref_ens: str) -> tuple[float, in
     tb = [r["pass_wall_time_s"] for r in b if r["tree"] in both]
     if not ta or not tb:
         return math.nan, 0, 0
-    return float(np.mean(ta) / np.mean(tb)), len(ta), len(tb)
+    return float(np.median(ta) / np.median(tb)), len(ta), len(tb)
 
 
 def dt_bound_factor(knob: dict, f0: float) -> float:
