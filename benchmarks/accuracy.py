@@ -20,7 +20,9 @@ are both within ``--tol`` (and the same for the restitution error alone).
 
 ``--spread`` (long): the default spreading case (``taichi_dem.scenes.spread_run.run_spread``) with dt_fraction
 swept in f64 and f32 (``--spread-dt``), apparent density, its standard deviation and roughness against the
-smallest dt in f64, next to the wall time; ``--spread-set key=value,...`` changes the SpreadConfig.
+smallest dt in f64, next to the wall time; ``--spread-set key=value,...`` changes the SpreadConfig. These are
+single runs, and one run of the spreading case moves by 1-62 % from a 1 pm shift: ``python -m benchmarks knobs``
+measures the spreading case's errors over seeds.
 """
 from __future__ import annotations
 
