@@ -395,3 +395,13 @@ def test_knobs_tiny(out):
         h, rho_layer, rho_gap = (float(x[k]) for k in ("layer_height_um", "layer_density_kg_m3",
                                                         "apparent_density_kg_m3"))
         assert 0 < h < 200 and rho_layer * h <= rho_gap * 200 * (1 + 1e-9)
+
+
+def test_new_scene_knobs_left_at_none_keep_the_pooled_default_ensemble():
+    """The pooled default runs (benchmarks/data/sleep_ensemble.csv) pair with new runs only while the
+    default case's ensemble key stays what it was: a SpreadConfig field added at None must not enter it."""
+    from benchmarks import knobs, sleep
+
+    pooled = {r["ensemble"] for r in sleep.read_pool(sleep.POOL) if r["seed"] == 0 and not r["sleeping"]}
+    assert knobs.default_ensemble({}) in pooled
+    assert knobs.default_ensemble({}) != knobs.default_ensemble({"skin_fraction": 0.2})

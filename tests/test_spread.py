@@ -133,3 +133,24 @@ def test_shear_modulus_scale_softens_the_powder_and_stretches_the_default_dt(ti_
     assert supply_key(SpreadConfig(**tiny)) != supply_key(SpreadConfig(**tiny, shear_modulus_scale=0.01))
     with pytest.raises(ValueError, match=r"shear_modulus_scale must be in \[0.0001, 10\]"):
         SpreadConfig(shear_modulus_scale=0.0).validate()
+
+
+def test_skin_and_vdw_cutoff_knobs_reach_the_simulation(ti_cpu, tmp_path):
+    """skin_fraction sets the Verlet skin in units of the largest radius, vdw_cutoff_um the vdW cutoff;
+    left at None the Simulation's defaults hold (skin 0.2 r_max, cutoff at 1 % of the weight)."""
+    from taichi_dem.scenes.spreading import SpreadConfig, build, supply_key
+    from taichi_dem.simulation import DEFAULT_SKIN_FRACTION
+
+    tiny = dict(vs_mm_s=300, roller_diameter_mm=4, length_mm=0.3, supply_length_mm=0.5, heap_height_um=300,
+                cache_dir=str(tmp_path))
+    base = build(SpreadConfig(**tiny).validate(), str(tmp_path))[0]
+    sim = build(SpreadConfig(**tiny, skin_fraction=0.5, vdw_cutoff_um=0.26).validate(), str(tmp_path))[0]
+    r_max = float(sim.state()["radius"].max())
+    assert base._sizes()[0] == pytest.approx(DEFAULT_SKIN_FRACTION * r_max)
+    assert sim._sizes()[0] == pytest.approx(0.5 * r_max) and sim.vdw_cutoff() == pytest.approx(0.26e-6)
+    assert 2 * 0.4e-9 <= base.vdw_cutoff() < 0.1e-6  # the default: well below the knob's 0.26 µm
+    keys = {supply_key(SpreadConfig(**tiny, **kw)) for kw in ({}, {"skin_fraction": 0.5}, {"vdw_cutoff_um": 0.26})}
+    assert len(keys) == 3
+    for field, bad in (("skin_fraction", 0.0), ("vdw_cutoff_um", 1e3)):
+        with pytest.raises(ValueError, match=f"{field} must be in"):
+            SpreadConfig(**{field: bad}).validate()

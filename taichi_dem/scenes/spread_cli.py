@@ -20,6 +20,10 @@ FLAGS = [  # flag, config key, type, help
     ("--shear-modulus-scale", "shear_modulus_scale", float, "powder shear modulus x this (stiffness scaling, "
      "1e-4 to 10; dt grows as its -1/2 power; default 1 = Table 1's 61 MPa; error it costs: "
      "python -m benchmarks knobs)"),
+    ("--skin-fraction", "skin_fraction", float, "Verlet skin as a fraction of the largest radius (0.01-2; "
+     "default 0.2): changes the speed, not the set of contacts"),
+    ("--vdw-cutoff", "vdw_cutoff_um", float, "gap in µm beyond which van der Waals is zero (0.001-100; default: "
+     "where it falls to 1 %% of the smallest particle's weight, 0.026 µm in the default case)"),
     ("--pair-list", "pair_list", str, "contact pair list: auto (default: colored on a CPU, full on a GPU), "
      "full (gather), half (atomics) or colored"),
 ]

@@ -54,6 +54,8 @@ RANGES = {
     "checkpoint_interval": (0, 10**9, "steps"),
     "chaos_shift_nm": (0.0, 1e6, "nm"),
     "shear_modulus_scale": (1e-4, 10.0, "(x Table 1's 61 MPa)"),
+    "skin_fraction": (0.01, 2.0, "(x the largest radius)"),
+    "vdw_cutoff_um": (0.001, 100.0, "µm"),
 }
 
 
@@ -103,6 +105,8 @@ class SpreadConfig:
     cache_dir: str = "runs/.supply_cache"
     chaos_shift_nm: float | None = None  # diagnostic: shift the highest particle by this at the pass start
     shear_modulus_scale: float | None = None  # powder G x this (stiffness scaling); None = Table 1's 61 MPa
+    skin_fraction: float | None = None  # Verlet skin / largest radius; None = Simulation's default (0.2)
+    vdw_cutoff_um: float | None = None  # vdW zero beyond this gap; None = where it is 1 % of the weight
 
     def validate(self) -> "SpreadConfig":
         for key, (lo, hi, unit) in RANGES.items():
@@ -222,7 +226,8 @@ def build(c: SpreadConfig, failure_dir="."):
     from ..insertion import random_packing
 
     lay = Layout.of(c)
-    powder, steel, model = table1_materials(c.cohesion, c.hamaker_scale,
+    cut = dict(vdw_cutoff=c.vdw_cutoff_um * 1e-6) if c.vdw_cutoff_um is not None else {}
+    powder, steel, model = table1_materials(c.cohesion, c.hamaker_scale, model_kw=cut,
                                             shear_modulus_scale=c.shear_modulus_scale or 1.0)
     rng = np.random.default_rng(c.seed)
     psd = _size_distribution(c)
@@ -252,8 +257,10 @@ def build(c: SpreadConfig, failure_dir="."):
 
     team = len(pos) >= SERIAL_BELOW_TEAM and team_threads() >= 2
     cpu_serial = {"auto": None, "serial": True, "team": False if team else None}[c.cpu_path]
+    skin = c.skin_fraction * float(rad.max()) if c.skin_fraction is not None else None
     sim = td.Simulation(domain=dom, model=model, gravity=(0.0, 0.0, -9.81), precision=c.precision,
-                        failure_dir=failure_dir, sleep=sleep, pair_list=c.pair_list, cpu_serial=cpu_serial)
+                        failure_dir=failure_dir, sleep=sleep, pair_list=c.pair_list, cpu_serial=cpu_serial,
+                        skin=skin)
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(1, 0, 0), material=steel))
     sim.add_wall(td.Plane(point=(lay.x_hi, 0, 0), normal=(-1, 0, 0), material=steel))
@@ -276,7 +283,8 @@ def supply_key(c: SpreadConfig) -> str:
     keys = ("roller_diameter_mm", "d50_um", "psd", "psd_spread", "gap_um", "supply_length_mm",
             "heap_height_um", "seed", "precision", "dt_fraction", "settle_steps", "length_mm",
             "cohesion", "hamaker_scale", "charge_factor", "pair_list")
-    extra = {"shear_modulus_scale": c.shear_modulus_scale} if c.shear_modulus_scale is not None else {}
+    extra = {k: getattr(c, k) for k in ("shear_modulus_scale", "skin_fraction", "vdw_cutoff_um")
+             if getattr(c, k) is not None}  # absent when None: the default's key stays
     blob = json.dumps({k: getattr(c, k) for k in keys} | {"width": c.width} | extra, sort_keys=True)
     if c.psd not in ("normal", "lognormal"):
         blob += hashlib.sha256(open(c.psd, "rb").read()).hexdigest()
