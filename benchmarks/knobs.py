@@ -254,7 +254,8 @@ def run(args, argv=None) -> int:
     params, is_check = plan(overrides, knobs, seeds, args.check)
     n_check = sum(is_check)
     workers = args.workers or max(1, os.cpu_count() or 1)
-    cost = sum(0.15 / p["dt_fraction"] * math.sqrt(p.get("shear_modulus_scale") or 1.0) for p in params) * CASE_S / workers
+    steps = sum(0.15 / p["dt_fraction"] * math.sqrt(p.get("shear_modulus_scale") or 1.0) for p in params)  # dt ~ G^-1/2
+    cost = steps * CASE_S / workers
     print(f"knobs: {len(params)} spreading cases ({len(knobs)} settings x seeds {seeds.start}..{seeds.stop - 1}, "
           f"{n_check} default re-runs), {workers} workers; "
           f"{'collecting finished cases only' if args.collect else f'expected duration ~{common.hms(cost)}'}")
