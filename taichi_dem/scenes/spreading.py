@@ -325,7 +325,7 @@ def measure_bed(position, radius, density, lay: Layout) -> dict:
     # layer is thinner than the gap; an experiment's box of many layers measures the bed, not the gap)
     h = max(float(q["mean_height"]), 1e-9)
     dm = metrics.density_map(position, radius, density, ((lay.x_f0, 0.0, 0.0), (lay.x_f1, lay.width, h)),
-                             period_y=lay.width)
+                             d_min=q["d_min"], d_max=q["d_max"], period_y=lay.width)  # the zone's grid
     return dict(apparent_density_kg_m3=float(q["apparent_density"]),
                 density_std_kg_m3=float(q["density_std"]),
                 roughness_um=float(q["roughness_ra"]) * 1e6, coverage=float(q["coverage"]),
