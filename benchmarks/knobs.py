@@ -69,15 +69,15 @@ def check_seeds(seeds: range, k: int) -> list[int]:
     return sorted({seeds[(i * len(seeds)) // k] for i in range(k)}) if k else []
 
 
-def plan(overrides: dict, knobs: list[dict], seeds: range, check: int) -> tuple[list[dict], list[bool]]:
-    """The cases in run order, and which are the default's re-runs: seed by seed, so that an interrupted
-    run is balanced and the default's re-runs are timed throughout."""
+def plan(overrides: dict, knobs: list[dict], seeds: range, check: int) -> tuple[list[dict], list[str]]:
+    """The cases in run order and each one's setting ("default" for the default's re-runs): seed by seed,
+    so that an interrupted run is balanced and the default's re-runs are timed throughout."""
     checks = check_seeds(seeds, check)
-    params, is_check = [], []
+    params, settings = [], []
     for s in seeds:
         params += ([default_params(overrides, s)] if s in checks else []) + [knob_params(overrides, k, s) for k in knobs]
-        is_check += [True] * (s in checks) + [False] * len(knobs)
-    return params, is_check
+        settings += ["default"] * (s in checks) + [label(k) for k in knobs]
+    return params, settings
 
 
 def parse_knobs(text: str) -> list[dict]:
@@ -174,7 +174,7 @@ def analyse(rows: list[dict], knobs: list[dict], overrides: dict) -> list[dict]:
     return out
 
 
-def layer_rows(cases: list, is_check: list[bool], knobs: list[dict]) -> list[dict]:
+def layer_rows(cases: list, settings: list[str], knobs: list[dict]) -> list[dict]:
     """Per setting (the default's re-runs first): the layer's mean surface height and its own density (eq. 15
     up to that height, ``taichi_dem.scenes.spreading.measure_bed``) from this run's final checkpoints; means
     and standard deviations over the runs, unpaired (the pooled runs kept no state)."""
@@ -183,15 +183,13 @@ def layer_rows(cases: list, is_check: list[bool], knobs: list[dict]) -> list[dic
     rho = np.array([m.density for m in table1_materials()[:2]])
     groups: dict[str, list[dict]] = {"default": []}
     groups.update({label(k): [] for k in knobs})
-    for check, c in zip(is_check, cases):
+    for name, c in zip(settings, cases):
         path = os.path.join(c.out_dir, "checkpoint.npz") if c.out_dir else ""
         if c.result is None or not os.path.exists(path):
             continue
         with np.load(path) as d:
             pos, rad, mat = d["position"], d["radius"], d["material"]
-        cfg = SpreadConfig.from_dict(dict(c.params))
-        name = "default" if check else next(label(k) for k in knobs if all(cfg.to_dict()[f] == v for f, v in k.items()))
-        groups[name].append(measure_bed(pos, rad, rho[mat], Layout.of(cfg)))
+        groups[name].append(measure_bed(pos, rad, rho[mat], Layout.of(SpreadConfig.from_dict(dict(c.params)))))
     out = []
     for name, ms in groups.items():
         row = dict(setting=name, runs=len(ms))
@@ -251,8 +249,8 @@ def run(args, argv=None) -> int:
     if args.seeds < 1 or args.first_seed < 0 or args.check < 0:
         raise common.ArgumentError("--seeds >= 1, --first-seed >= 0 and --check >= 0")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    params, is_check = plan(overrides, knobs, seeds, args.check)
-    n_check = sum(is_check)
+    params, settings = plan(overrides, knobs, seeds, args.check)
+    n_check = settings.count("default")
     workers = args.workers or max(1, os.cpu_count() or 1)
     steps = sum(0.15 / p["dt_fraction"] * math.sqrt(p.get("shear_modulus_scale") or 1.0) for p in params)  # dt ~ G^-1/2
     cost = steps * CASE_S / workers
@@ -271,8 +269,8 @@ def run(args, argv=None) -> int:
                   f"{c.status}: {c.error}")
     tree = args.tree or sleep.tree_id()
     ref_ens = default_ensemble(overrides)
-    new = [sleep.pool_row(ref_ens if check else sleep.ensemble_key(c.params), tree, c.params, c.result)
-           for check, c in zip(is_check, cases) if c.result is not None]
+    new = [sleep.pool_row(ref_ens if name == "default" else sleep.ensemble_key(c.params), tree, c.params, c.result)
+           for name, c in zip(settings, cases) if c.result is not None]
     pool = sleep.read_pool(args.pool)
     merged = sleep.merge_pool(pool, new)
     sleep.write_pool(args.pool, merged)
@@ -283,7 +281,7 @@ def run(args, argv=None) -> int:
     print(f"pool: {len(merged) - len(pool)} cases added to {args.pool} ({len(merged)} in all)")
     rows = analyse(merged, knobs, overrides)
     common.print_table(rows, COLUMNS, "Each setting against the default (no sleeping), paired by seed")
-    layers = layer_rows(cases, is_check, knobs)
+    layers = layer_rows(cases, settings, knobs)
     common.print_table(layers, LAYER_COLUMNS, "The layer's height and own density (this run's final states)")
     paths = [common.write_csv(out / "knobs_spread.csv", rows), common.write_csv(out / "knobs_layers.csv", layers),
              *figure(rows, out)]
