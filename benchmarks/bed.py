@@ -70,11 +70,12 @@ def model(rolling="epsd", vdw=False, vdw_scale=1.0, g_scale=1.0, **kw):
 def simulation(positions, *, precision="f64", rolling="epsd", vdw=False, charges=False, sleep=False, half=False,
                colored=False, full=False, noteam=False, serial=False,
                vdw_scale=1.0, dt=scene.DT, gravity_factor=1.0, velocities=None, z_hi=None, radius=scene.RADIUS,
-               g_scale=1.0, **sim_kw):
+               g_scale=1.0, model_kw=None, charge_sign=1, **sim_kw):
     """The bed scene as a Simulation: periodic x/y box of side ``box_length(N)``, steel floor z = 0, closed top
     ``z_hi`` (default: highest sphere + r + 10 d, as the LIGGGHTS input), Table 1 powder, ``dt`` (s).
 
-    ``charges``: every sphere carries the Table 1 tribo-charge (charge generation factor 0.03).
+    ``charges``: every sphere carries the Table 1 tribo-charge (charge generation factor 0.03), of sign
+    ``charge_sign`` (+1, -1 or "random", seeded). ``model_kw``: more ``ContactModel`` options (e.g. the cutoffs).
     ``sleep``: ``taichi_dem.simulation.Sleep()`` defaults; ``half``: ``pair_list="half"`` (where the library has
     them)."""
     import taichi_dem as td
@@ -87,7 +88,7 @@ def simulation(positions, *, precision="f64", rolling="epsd", vdw=False, charges
     p = p.copy()
     p[:, :2] = np.mod(p[:, :2], L)
     p[:, :2] = np.where(p[:, :2] >= L, 0.0, p[:, :2])
-    powder, steel, m = model(rolling, vdw, vdw_scale, g_scale)
+    powder, steel, m = model(rolling, vdw, vdw_scale, g_scale, **(model_kw or {}))
     if sleep:
         from taichi_dem.simulation import Sleep  # noqa: F401 -- ImportError where the library has no sleeping
 
@@ -110,7 +111,8 @@ def simulation(positions, *, precision="f64", rolling="epsd", vdw=False, charges
     if charges:
         from taichi_dem.insertion import charge_from_generation_factor
 
-        q = charge_from_generation_factor(np.full(n, radius), factor=0.03)
+        q = charge_from_generation_factor(np.full(n, radius), factor=0.03, sign=charge_sign,
+                                          rng=np.random.default_rng(0))
     sim.add_particles(position=p, radius=radius, material=powder, velocity=velocities, charge=q)
     return sim
 

@@ -180,13 +180,18 @@ def pool_row(ensemble: str, tree: str, params: dict, metrics: dict) -> dict:
 
 
 def merge_pool(old: list[dict], new: list[dict]) -> list[dict]:
-    """``old`` + the rows of ``new`` not already in it (same ensemble, tree, seed and arm), in order."""
+    """``old`` + the rows of ``new`` not already in it, in order. A row is in it if one has the same ensemble,
+    tree, seed and arm, or if it is the same run under another tree label: same ensemble, seed, arm and pass
+    wall time to the last bit (a case folder collected again from a later tree keeps the tree it ran on)."""
     ident = lambda r: (r["ensemble"], r["tree"], int(r["seed"]), int(r["sleeping"]), int(r["shifted"]))  # noqa: E731
-    seen = {ident(r) for r in old}
+    run = lambda r: (r["ensemble"], int(r["seed"]), int(r["sleeping"]), int(r["shifted"]),  # noqa: E731
+                     float(r.get("pass_wall_time_s") or math.nan))
+    seen, runs = {ident(r) for r in old}, {run(r) for r in old}
     out = list(old)
     for r in new:
-        if ident(r) not in seen:
+        if ident(r) not in seen and run(r) not in runs:
             seen.add(ident(r))
+            runs.add(run(r))
             out.append(r)
     return out
 

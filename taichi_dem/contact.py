@@ -102,7 +102,7 @@ class ContactModel:
       vdw_scale           multiplies the Hamaker force (asperity/roughness reduction, default 1).
     Charge option (used only when some particle carries charge):
       coulomb_cutoff      centre distance beyond which charges do not interact (m;
-                          default 5 × the largest particle diameter).
+                          default 3 × the largest particle diameter, COULOMB_CUTOFF_DIAMETERS).
     """
 
     def __init__(self, rolling: str = "constant_torque", damping: str = "restitution",

@@ -188,7 +188,8 @@ def test_sleep_pool_pairs_each_seed_once_within_one_tree(tmp_path):
 
     def row(ens, tree, seed, on, d=300.0, shifted=0):
         m = {"apparent_density_kg_m3": d, "density_std_kg_m3": 30.0, "roughness_um": 31.0, "coverage": 0.96,
-             "pass_wall_time_s": 50.0 if on else 60.0, "n_particles": 900}
+             "pass_wall_time_s": (50.0 if on else 60.0) + (0.25 if tree == "B" else 0.0) + 0.125 * shifted,
+             "n_particles": 900}
         p = {"seed": seed, "sleep_speed_mm_s": 0.2 if on else 0.0, "chaos_shift_nm": 1.0 if shifted else None}
         return sleep.pool_row(ens, tree, p, m)
 
@@ -199,6 +200,9 @@ def test_sleep_pool_pairs_each_seed_once_within_one_tree(tmp_path):
     merged = sleep.merge_pool(rows_[:5], rows_)
     assert len(merged) == len(rows_)
     assert sleep.merge_pool(merged, rows_) == merged  # nothing twice
+    relabelled = [dict(r, tree="C") for r in rows_[:2]]  # the same runs collected again from a later tree
+    assert sleep.merge_pool(merged, relabelled) == merged
+    assert len(sleep.merge_pool(merged, [dict(relabelled[0], pass_wall_time_s=51.0)])) == len(merged) + 1
     path = sleep.write_pool(tmp_path / "pool.csv", merged)
     back = sleep.read_pool(path)
     assert len(back) == len(merged) and back[3]["apparent_density_kg_m3"] == 303.0 and back[3]["tree"] == "B"
@@ -405,3 +409,50 @@ def test_new_scene_knobs_left_at_none_keep_the_pooled_default_ensemble():
     pooled = {r["ensemble"] for r in sleep.read_pool(sleep.POOL) if r["seed"] == 0 and not r["sleeping"]}
     assert knobs.default_ensemble({}) in pooled
     assert knobs.default_ensemble({}) != knobs.default_ensemble({"skin_fraction": 0.2})
+
+
+@pytest.mark.parametrize("grounded", [False, True])
+def test_cutoffs_reference_gives_the_charged_sheets_gauss_field(grounded):
+    """Two like-charged square-lattice layers (sigma = q / a^2) at z1 and z2 over the floor. The untruncated
+    host sum (near pairs within R0 plus the far layer as a continuum) must give each sphere the field of
+    infinite sheets, 2 pi k sigma per sheet, signed by the side it lies on. Own image only (eq. 14):
+    layer 1 gets -1 sheet and its point image, layer 2 +1 sheet and its point image. Grounded floor (each
+    layer's image sheet -sigma at -z): layer 1 gets -3 sheets, layer 2 -1 (the field is 0 above the
+    slab and -sigma/eps0 between the layers, by Gauss)."""
+    from benchmarks.cutoffs import K_COULOMB, coulomb_host
+
+    r, a, m = 25e-6, 100e-6, 16
+    z1, z2 = 2.0 * a, 3.5 * a
+    g = (np.arange(m) + 0.5) * a
+    xy = np.array([(x, y) for x in g for y in g])
+    pos = np.vstack([np.column_stack([xy, np.full(m * m, z)]) for z in (z1, z2)])
+    q = np.full(len(pos), 1e-14)
+    L = m * a
+    sheet = 2.0 * math.pi * K_COULOMB * q[0] * q[0] / (a * a)
+    f = coulomb_host(pos, q, np.full(len(pos), r), L, 0.49 * L, grounded=grounded)
+    lower, upper = f[: m * m], f[m * m:]
+    if grounded:
+        want1, want2 = -3.0 * sheet, -1.0 * sheet
+    else:
+        point = lambda z: K_COULOMB * q[0] ** 2 / (2.0 * z) ** 2  # noqa: E731
+        want1, want2 = -sheet - point(z1), sheet - point(z2)
+    assert np.allclose(lower[:, 2], want1, rtol=0.02, atol=0) and np.allclose(upper[:, 2], want2, rtol=0.02, atol=0)
+    assert np.abs(f[:, :2]).max() < 1e-6 * sheet  # x and y cancel on the lattice
+    # a cutoff inside the lattice keeps none of the sheets' field: what the benchmark's error measures
+    near = coulomb_host(pos, q, np.full(len(pos), r), L, 0.49 * L, cutoff=1.01 * a)
+    assert np.abs(near[:, 2]).max() < 0.1 * sheet
+
+
+def test_cutoffs_tiny(out):
+    """The kernel's truncated Coulomb force equals the host's to round-off, and the error columns are filled."""
+    text = bench("cutoffs", "--n", 500, "--settle-scale", 0.1, "--coulomb", "1.5,3", "--vdw", "auto,0.26",
+                 "--signs", "same,random", "--steps", 5, "--out", out, "--record", "--results", out / "R.md")
+    assert "expected duration" in text
+    r = rows(out / "cutoffs.csv")
+    assert all(x["status"] == "ok" for x in r), [x["status"] for x in r]
+    cut = [x for x in r if x["term"] == "coulomb" and x["cutoff"] != "reference"]
+    assert len(cut) == 4 and all(float(x["kernel_vs_host"]) < 1e-9 for x in cut)
+    for x in cut + [x for x in r if x["term"] == "vdw"]:
+        assert float(x["us_per_step"]) > 0 and float(x["err_mg"]) >= 0 and math.isfinite(float(x["err_rel"]))
+    assert all(math.isfinite(float(x["err_layer_mg"])) for x in cut)
+    assert "bench:cutoffs:begin" in (out / "R.md").read_text()
