@@ -166,8 +166,8 @@ def write_csv(path, rows: list[dict]) -> Path:
 
 
 def _csv_value(v):
-    if isinstance(v, float):
-        return repr(v)
+    if isinstance(v, float):  # numpy floats too: their repr names the type under numpy 2
+        return repr(float(v))
     return "" if v is None else v
 
 

@@ -47,7 +47,7 @@ K_COULOMB = 8.9875517923e9  # 1/(4 pi eps0), N m^2 C^-2 (taichi_dem.forces.cohes
 COLUMNS = [("term", "term", "s"), ("charges", "charges", "s"), ("cutoff", "cutoff", "s"),
            ("us_per_step", "us/step", ".0f"), ("cost", "time / no term", ".2f"),
            ("rebuilds", "list builds", "d"),
-           ("ref_mean_mg", "mean|F_ref| / mg", ".3g"), ("err_rel", "err / mean|F_ref|", ".3g"),
+           ("ref_mean_mg", "mean abs F_ref / mg", ".3g"), ("err_rel", "err / mean abs F_ref", ".3g"),
            ("err_mg", "err / mg", ".3g"),
            ("err_max_mg", "max err / mg", ".3g"), ("err_layer_mg", "err with layer term / mg", ".3g"),
            ("err_grounded_mg", "err vs grounded / mg", ".3g"),
@@ -224,6 +224,33 @@ def vdw_rows(pos, args, t0, log=print):
         rows.append(row)
     return rows
 
+def figure(rows: list[dict], out):
+    """Error (in m g) against the step time over the step without the term, one curve per term and sign."""
+    have = [r for r in rows if r.get("status") == "ok" and r.get("cost") and r.get("err_mg") is not None]
+    if not have:
+        return []
+    plt = common.plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    curves = [("coulomb", "same", "err_mg", "Coulomb, like charges"),
+              ("coulomb", "same", "err_layer_mg", "Coulomb, like charges + layer term (host)"),
+              ("coulomb", "random", "err_mg", "Coulomb, random signs"), ("vdw", "-", "err_mg", "vdW")]
+    for term, sign, key, label in curves:
+        pts = [(r["cost"], r[key], r["cutoff"]) for r in have  # in the order of the cutoffs
+               if r["term"] == term and r["charges"] == sign and (r.get(key) or 0.0) > 0.0]
+        if not pts:
+            continue
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=label)
+        for x, y, c in pts:
+            ax.annotate(c, (x, y), fontsize=6, textcoords="offset points", xytext=(4, 3))
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall time per step / step without the term")
+    ax.set_ylabel("mean force error / particle weight")
+    ax.grid(True, alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    ax.set_title("settled bed: cutoff error against cost", fontsize=9)
+    return [common.save_figure(fig, out / "cutoffs.png")]
+
 
 def expected_seconds(args) -> float:
     per = 3.0 + args.n * args.steps * 1.1 * 2e-7
@@ -246,8 +273,9 @@ def run(args, argv=None) -> int:
                  status="ok")] + rows
     rows += vdw_rows(pos, args, t0)
     common.print_table(rows, COLUMNS, f"Cutoffs, settled bed N={args.n} (settled by {by})")
-    path = common.write_csv(out / "cutoffs.csv", rows)
-    print(f"\nwrote {path}\ndone in {common.hms(time.perf_counter() - t_start)}")
+    paths = [common.write_csv(out / "cutoffs.csv", rows), *figure(rows, out)]
+    print("".join(f"\nwrote {p}" for p in paths))
+    print(f"done in {common.hms(time.perf_counter() - t_start)}")
     if args.record:
         refs = [r for r in rows if r["cutoff"] == "reference"]
         lines = [f"Settled bed of `benchmarks/peers/bed_scene.py`, N = {args.n} (settled by {by}), f64, EPSD "
@@ -256,7 +284,8 @@ def run(args, argv=None) -> int:
                  "setting. Force of a term = force with it minus without, at step 0; error = mean |F - F_ref| "
                  "over the spheres. Coulomb reference: eq. 13-14 with no cutoff (host sum, far layer as a "
                  "continuum); `err vs grounded`: against the floor as a grounded conductor (every sphere's "
-                 f"image acts on all); vdW reference: the kernel at {args.vdw_ref:g} µm.", ""]
+                 f"image acts on all); vdW reference: the kernel at {args.vdw_ref:g} µm. Figure "
+                 "`benchmarks/out/cutoffs.png`.", ""]
         for r in refs:
             lines.append(f"* charges {r['charges']}: reference mean |F| {r['ref_mean_mg']:.3g} mg "
                          f"(changes {r['ref_change']:.2%} at 0.75 R0); grounded-floor mean |F| "

@@ -455,4 +455,4 @@ def test_cutoffs_tiny(out):
     for x in cut + [x for x in r if x["term"] == "vdw"]:
         assert float(x["us_per_step"]) > 0 and float(x["err_mg"]) >= 0 and math.isfinite(float(x["err_rel"]))
     assert all(math.isfinite(float(x["err_layer_mg"])) for x in cut)
-    assert "bench:cutoffs:begin" in (out / "R.md").read_text()
+    assert "bench:cutoffs:begin" in (out / "R.md").read_text() and (out / "cutoffs.png").exists()
