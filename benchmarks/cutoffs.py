@@ -161,10 +161,10 @@ def coulomb_rows(pos, args, log=print):
     if r0 >= 0.5 * L:
         raise common.ArgumentError(f"cutoffs: --r0 must be under half the box side ({0.5 * L / d:.1f} diameters)")
     base, t0, nr0, _ = _term_force(pos, steps=args.steps)
+    from taichi_dem.insertion import charge_from_generation_factor
+
     rows = []
     for sign in _list(args.signs, str):
-        from taichi_dem.insertion import charge_from_generation_factor
-
         if sign not in ("same", "random"):
             raise common.ArgumentError(f"cutoffs: --signs must be same or random, got {sign!r}")
         s = 1 if sign == "same" else "random"

@@ -184,14 +184,18 @@ def merge_pool(old: list[dict], new: list[dict]) -> list[dict]:
     tree, seed and arm, or if it is the same run under another tree label: same ensemble, seed, arm and pass
     wall time to the last bit (a case folder collected again from a later tree keeps the tree it ran on)."""
     ident = lambda r: (r["ensemble"], r["tree"], int(r["seed"]), int(r["sleeping"]), int(r["shifted"]))  # noqa: E731
-    run = lambda r: (r["ensemble"], int(r["seed"]), int(r["sleeping"]), int(r["shifted"]),  # noqa: E731
-                     float(r.get("pass_wall_time_s") or math.nan))
+
+    def run(r):  # None without a finite wall time: then only ``ident`` can match
+        t = r.get("pass_wall_time_s")
+        return None if t is None or not math.isfinite(t) else (*ident(r)[:1], *ident(r)[2:], float(t))
+
     seen, runs = {ident(r) for r in old}, {run(r) for r in old}
     out = list(old)
     for r in new:
-        if ident(r) not in seen and run(r) not in runs:
+        k = run(r)
+        if ident(r) not in seen and (k is None or k not in runs):
             seen.add(ident(r))
-            runs.add(run(r))
+            runs.add(k)
             out.append(r)
     return out
 
