@@ -416,7 +416,7 @@ def run(args, argv=None) -> int:
             except Exception as exc:
                 print(f"  {label}: error {type(exc).__name__}: {exc}")
                 rs = [dict(case=c[0], g_scale=g, precision=prec, dt_fraction=f,
-                           status=f"error: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}") for c in CASES]
+                           status=f"error: {common.exc_line(exc)}") for c in CASES]
                 per_step, steps = math.nan, 0
             for r in rs:
                 r["knob"] = knob

@@ -250,6 +250,11 @@ def save_figure(fig, path, dpi: int = 110) -> Path:
     return Path(path)
 
 
+def exc_line(exc, limit: int = 200) -> str:
+    """``Type: first line of the message`` (cut at ``limit`` characters): how a benchmark row names an error."""
+    return f"{type(exc).__name__}: {str(exc).splitlines()[0][:limit] if str(exc) else ''}"
+
+
 def hms(seconds: float) -> str:
     s = int(round(seconds))
     if s < 90:

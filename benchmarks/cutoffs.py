@@ -145,10 +145,18 @@ def _term_force(pos, *, steps, **kw):
     return f, t.s / steps, sim.n_rebuilds - n0, sim
 
 
+def _mean(f):
+    """Mean length of the per-sphere force vectors (N, 3)."""
+    return np.linalg.norm(f, axis=1).mean()
+
+
+def _weight():
+    return scene.particle_mass() * (-scene.GRAVITY[2])
+
+
 def _errors(f, ref, mg):
     e = np.linalg.norm(f - ref, axis=1)
-    return dict(err_rel=e.mean() / np.linalg.norm(ref, axis=1).mean(), err_mg=e.mean() / mg,
-                err_max_mg=e.max() / mg)
+    return dict(err_rel=e.mean() / _mean(ref), err_mg=e.mean() / mg, err_max_mg=e.max() / mg)
 
 
 def coulomb_rows(pos, args, log=print):
@@ -156,7 +164,7 @@ def coulomb_rows(pos, args, log=print):
     L = scene.box_length(n)
     d = scene.DIAMETER
     rad = np.full(n, scene.RADIUS)
-    mg = scene.particle_mass() * 9.81
+    mg = _weight()
     r0 = (args.r0 or math.floor(0.49 * L / d)) * d
     if r0 >= 0.5 * L:
         raise common.ArgumentError(f"cutoffs: --r0 must be under half the box side ({0.5 * L / d:.1f} diameters)")
@@ -172,44 +180,42 @@ def coulomb_rows(pos, args, log=print):
         ref = coulomb_host(pos, q, rad, L, r0)
         ref_small = coulomb_host(pos, q, rad, L, 0.75 * r0)
         grd = coulomb_host(pos, q, rad, L, r0, grounded=True)
-        unc = abs(np.linalg.norm(ref, axis=1).mean() / np.linalg.norm(ref_small, axis=1).mean() - 1.0)
-        ref_mg = np.linalg.norm(ref, axis=1).mean() / mg
+        unc = abs(_mean(ref) / _mean(ref_small) - 1.0)
+        ref_mg, grd_mg = _mean(ref) / mg, _mean(grd) / mg
         log(f"  charges {sign}: reference mean |F| = {ref_mg:.3g} mg (R0 = {r0 / d:.0f} d; {unc:.2%} from "
-            f"R0 x 0.75), grounded {np.linalg.norm(grd, axis=1).mean() / mg:.3g} mg")
+            f"R0 x 0.75), grounded {grd_mg:.3g} mg")
         rows.append(dict(term="coulomb", charges=sign, cutoff="reference", ref_change=unc, ref_mean_mg=ref_mg,
-                         grounded_mean_mg=np.linalg.norm(grd, axis=1).mean() / mg,
-                         err_grounded_mg=np.linalg.norm(ref - grd, axis=1).mean() / mg, status="ok"))
+                         grounded_mean_mg=grd_mg, err_grounded_mg=_mean(ref - grd) / mg, status="ok"))
         for c in _list(args.coulomb):
             row = dict(term="coulomb", charges=sign, cutoff=f"{c:g} d_max", ref_mean_mg=ref_mg)
             try:
                 cut = c * d
                 fq, tq, nr, _ = _term_force(pos, steps=args.steps, charges=True, charge_sign=s,
-                                     model_kw=dict(coulomb_cutoff=cut))
+                                            model_kw=dict(coulomb_cutoff=cut))
                 fq -= base
                 host = coulomb_host(pos, q, rad, L, r0, cutoff=cut)
                 layer = coulomb_host(pos, q, rad, L, cut)  # the pairs within the cutoff + the layer beyond it
                 row.update(us_per_step=tq * 1e6, cost=tq / t0, rebuilds=nr, **_errors(fq, ref, mg),
-                           err_layer_mg=np.linalg.norm(layer - ref, axis=1).mean() / mg,
-                           err_grounded_mg=np.linalg.norm(fq - grd, axis=1).mean() / mg,
+                           err_layer_mg=_mean(layer - ref) / mg, err_grounded_mg=_mean(fq - grd) / mg,
                            kernel_vs_host=float(np.abs(fq - host).max() / np.abs(host).max()), status="ok")
             except Exception as exc:  # a benchmark reports, never stops
-                row["status"] = f"error: {type(exc).__name__}: {str(exc).splitlines()[0][:160]}"
+                row["status"] = f"error: {common.exc_line(exc, 160)}"
             log(f"    {sign} {row['cutoff']}: " + ", ".join(f"{k} {common.fmt(row.get(k))}" for k in
                                                           ("us_per_step", "err_mg", "err_grounded_mg", "status")))
             rows.append(row)
-    return rows, t0, nr0
+    return rows, base, t0, nr0
 
 
-def vdw_rows(pos, args, t0, log=print):
-    mg = scene.particle_mass() * 9.81
-    base, _, _, _ = _term_force(pos, steps=1)
+def vdw_rows(pos, args, base, t0, log=print):
+    """``base``: the force without either term (from :func:`coulomb_rows`), ``t0`` its step time."""
+    mg = _weight()
     ref, _, _, _ = _term_force(pos, steps=1, vdw=True, vdw_scale=args.vdw_scale,
                                model_kw=dict(vdw_cutoff=args.vdw_ref * 1e-6))
     ref -= base
     rows = []
     for c in _list(args.vdw):
         row = dict(term="vdw", charges="-", cutoff="auto" if c == "auto" else f"{c:g} µm",
-                   ref_mean_mg=np.linalg.norm(ref, axis=1).mean() / mg)
+                   ref_mean_mg=_mean(ref) / mg)
         try:
             kw = {} if c == "auto" else dict(vdw_cutoff=c * 1e-6)
             fv, tv, nr, sim = _term_force(pos, steps=args.steps, vdw=True, vdw_scale=args.vdw_scale, model_kw=kw)
@@ -218,11 +224,12 @@ def vdw_rows(pos, args, t0, log=print):
                 row["cutoff"] = f"auto ({sim.vdw_cutoff() * 1e6:.3g} µm)"
             row.update(us_per_step=tv * 1e6, cost=tv / t0, rebuilds=nr, **_errors(fv, ref, mg), status="ok")
         except Exception as exc:
-            row["status"] = f"error: {type(exc).__name__}: {str(exc).splitlines()[0][:160]}"
+            row["status"] = f"error: {common.exc_line(exc, 160)}"
         log(f"    vdW {row['cutoff']}: " + ", ".join(f"{k} {common.fmt(row.get(k))}" for k in
                                                  ("us_per_step", "err_mg", "status")))
         rows.append(row)
     return rows
+
 
 def figure(rows: list[dict], out):
     """Error (in m g) against the step time over the step without the term, one curve per term and sign."""
@@ -268,10 +275,10 @@ def run(args, argv=None) -> int:
     info = common.machine_info()
     t_start = time.perf_counter()
     pos, by = bed.settled_bed(args.n, out=args.out, scale=args.settle_scale)
-    rows, t0, nb0 = coulomb_rows(pos, args)
+    rows, base, t0, nb0 = coulomb_rows(pos, args)
     rows = [dict(term="none", charges="-", cutoff="-", us_per_step=t0 * 1e6, cost=1.0, rebuilds=nb0,
                  status="ok")] + rows
-    rows += vdw_rows(pos, args, t0)
+    rows += vdw_rows(pos, args, base, t0)
     common.print_table(rows, COLUMNS, f"Cutoffs, settled bed N={args.n} (settled by {by})")
     paths = [common.write_csv(out / "cutoffs.csv", rows), *figure(rows, out)]
     print("".join(f"\nwrote {p}" for p in paths))

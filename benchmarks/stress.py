@@ -85,7 +85,7 @@ def result(case, setting, ok, figure, criterion, detail="", info=False):
 
 
 def _err(exc):
-    return f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}"
+    return common.exc_line(exc, 160)
 
 
 def _bed(args):

@@ -256,7 +256,7 @@ def run_case(n, prec, variant, settled, args, log=print) -> dict:
                        t_other_us=(step - ph["forces"] - ph["integrate"] - rebuild) * 1e6)
         del sim
     except Exception as exc:
-        row["status"] = f"error: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
+        row["status"] = f"error: {common.exc_line(exc)}"
         log(traceback.format_exc(limit=3))
     return row
 
@@ -287,7 +287,7 @@ def run_peers(n, settled, args, variants, log=print) -> list[dict]:
                            t_forces_us=sec.get("Pair", math.nan) / args.steps * 1e6 if sec.get("Pair") else None,
                            version=res.get("version"))
             except Exception as exc:
-                row["status"] = f"error: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
+                row["status"] = f"error: {common.exc_line(exc)}"
             rows.append(row)
             log(f"  LIGGGHTS N={n} {model} ranks={ranks}: "
                 f"{common.fmt(row.get('particle_steps_per_s', math.nan) / 1e6, '.3g')} M particle-steps/s "
