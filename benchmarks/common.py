@@ -44,10 +44,12 @@ def init_taichi(arch: str = "cpu", quiet: bool = True):
     os.environ.setdefault("MPLBACKEND", "Agg")
     import taichi as ti
 
-    kw = dict(default_fp=ti.f64, log_level=ti.ERROR if quiet else ti.WARN)
+    from taichi_dem.runtime import init
+
+    kw = dict(log_level=ti.ERROR if quiet else ti.WARN)
     if arch == "gpu":
         kw["device_memory_fraction"] = 0.85
-    ti.init(arch=ti.gpu if arch == "gpu" else ti.cpu, **kw)
+    init(arch, **kw)
     _TI["arch"] = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
     return ti
 

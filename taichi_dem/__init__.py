@@ -19,6 +19,7 @@ _LAZY = {
     "metrics": "taichi_dem.metrics",
     "insertion": "taichi_dem.insertion",
     "io": "taichi_dem.io",
+    "init": "taichi_dem.runtime",
 }
 
 __all__ = sorted(_LAZY)

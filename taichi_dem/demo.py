@@ -97,7 +97,9 @@ def settle(n=4000, radius=25e-6, precision="f64", seed=0, max_steps=60000, ke_to
 def _main(args):
     import taichi as ti
 
-    ti.init(arch=ti.gpu if args.arch == "gpu" else ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
+    from .runtime import init
+
+    init(args.arch, log_level=ti.WARN)
     if args.n < 100:
         from .errors import UsageError
         raise UsageError(f"--n must be >= 100, got {args.n}")

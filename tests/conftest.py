@@ -8,8 +8,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 def _init_taichi():
     import taichi as ti
 
-    ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
-    return ti
+    from taichi_dem.runtime import init
+
+    return init("cpu", log_level=ti.WARN)
 
 
 @pytest.fixture(scope="session")
@@ -32,3 +33,31 @@ def gpu_available():
         return ti.lang.impl.current_cfg().arch in (ti.cuda, ti.vulkan, ti.metal)
     except Exception:
         return False
+
+
+#: tests that share an expensive module-scoped fixture run on one pytest-xdist worker (``--dist
+#: loadgroup``); every other test is handed out on its own. Keys: module name, or (module, test name prefix).
+XDIST_GROUPS = {
+    "test_cohesion": "cohesion beds",
+    "test_metrics": "metrics bed",
+    "test_oblique": "oblique impacts",
+    "test_study_cli": "study cli",
+    "test_study_optimize": "study fits",
+    "test_study_rsm": "study fits",
+    "test_study_runner": "study fits",
+    ("test_spread", "test_tiny_two_layer"): "straight spread",
+    ("test_spread", "test_resumed_spread"): "straight spread",
+    ("test_benchmarks", "test_throughput_tiny"): "500-sphere bed",
+    ("test_benchmarks", "test_stress_tiny"): "500-sphere bed",
+    ("test_benchmarks", "test_cutoffs_tiny"): "500-sphere bed",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        module = item.module.__name__.rpartition(".")[2]
+        group = XDIST_GROUPS.get(module) or next(
+            (g for k, g in XDIST_GROUPS.items() if isinstance(k, tuple) and k[0] == module
+             and item.name.startswith(k[1])), None)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))

@@ -283,13 +283,22 @@ def load_ck(path):
 
 @pytest.fixture(scope="module")
 def straight_run(ti_cpu, tmp_path_factory):
+    """The tiny two-layer case run once, uninterrupted; a copy of its run folder as it stood when the
+    second layer's pass began (on disk: the checkpoint written when layer 1 ended) goes to ``after_layer_1``."""
+    import shutil
+
     from taichi_dem.scenes.spread_run import run_spread
     from taichi_dem.scenes.spreading import SpreadConfig
 
     base = tmp_path_factory.mktemp("spread")
     c = SpreadConfig(**TINY, cache_dir=str(base / "cache"))
     out = base / "straight"
-    metrics = run_spread(c, str(out), progress=False, init_taichi=False)
+
+    def keep_layer_1(sim, roller, layer):
+        if layer == 1 and not (base / "after_layer_1").exists():
+            shutil.copytree(out, base / "after_layer_1")
+
+    metrics = run_spread(c, str(out), progress=False, init_taichi=False, on_chunk=keep_layer_1)
     return c, base, out, metrics
 
 
@@ -313,28 +322,24 @@ def test_tiny_two_layer_spread_end_to_end(straight_run):
     assert len(os.listdir(base / "cache")) == 1
 
 
-def resume_after_interrupt(c, out, step, mid_chunk):
-    from taichi_dem.scenes.spread_run import run_spread
-
-    with pytest.MonkeyPatch.context() as mp:
-        interrupt_at(mp, step, mid_chunk)
-        with pytest.raises(KeyboardInterrupt):
-            run_spread(c, str(out), progress=False, init_taichi=False)
-    ck = load_ck(out)
-    assert int(ck["step"]) == step  # Ctrl-C left a usable checkpoint, at the step it stopped
-    assert not os.path.exists(os.path.join(out, "metrics.json"))
-    return run_spread(c, str(out), resume=True, progress=False, init_taichi=False)
-
-
 @pytest.mark.slow
 def test_resumed_spread_equals_uninterrupted_run(straight_run):
-    """Ctrl-C inside a chunk of the second layer's pass (after the bed was edited and the second supply
-    settled), then resumed: positions, velocities and spins bit for bit, and the same metrics, as the
-    uninterrupted run."""
+    """Resumed from the checkpoint layer 1 ended with, then Ctrl-C inside a chunk of the second layer's
+    pass (after the bed was edited and the second supply settled), then resumed again: positions,
+    velocities and spins bit for bit, and the same metrics, as the uninterrupted run."""
+    from taichi_dem.scenes.spread_run import run_spread
+
     c, base, out, metrics = straight_run
     step = metrics["layers"][1]["pass_start_step"] + 5000
-    other = base / "interrupted"
-    m = resume_after_interrupt(c, other, step, mid_chunk=True)
+    other = base / "after_layer_1"
+    assert load_ck(other)["meta"]["layer"] == 1  # the copy holds layer 1's end, nothing of layer 2
+    with pytest.MonkeyPatch.context() as mp:
+        interrupt_at(mp, step, mid_chunk=True)
+        with pytest.raises(KeyboardInterrupt):
+            run_spread(c, str(other), resume=True, progress=False, init_taichi=False)
+    assert int(load_ck(other)["step"]) == step  # Ctrl-C left a usable checkpoint, at the step it stopped
+    assert not os.path.exists(os.path.join(other, "metrics.json"))
+    m = run_spread(c, str(other), resume=True, progress=False, init_taichi=False)
     a, b = load_ck(out), load_ck(other)
     assert int(a["step"]) == int(b["step"])
     for key in ("position", "velocity", "angular_velocity"):

@@ -39,7 +39,9 @@ LOOSE = 0.26  # solid fraction of the first supply's random insertion (it jams n
 def _init_taichi(arch):
     import taichi as ti
 
-    ti.init(arch=ti.gpu if arch == "gpu" else ti.cpu, default_fp=ti.f64, log_level=ti.WARN)
+    from ..runtime import init
+
+    init(arch, log_level=ti.WARN)
 
 
 def _save_config(c: SpreadConfig, path):
