@@ -3,8 +3,8 @@
 Subcommands (one module each): ``throughput`` (settled-bed particle-steps/s, bytes, kernel phases, LIGGGHTS
 side by side), ``accuracy`` (run time against error of binary impacts and the spreading case), ``stress``
 (stability stress tests, PASS/FAIL), ``sleep`` (spreading indices with and without sleeping, over seeds),
-``knobs`` (the spreading indices' error at other dt and precision settings, over seeds) and ``cutoffs``
-(the force error and cost of the Coulomb and vdW cutoffs).
+``knobs`` (the spreading indices' error at other dt and precision settings, over seeds), ``cutoffs``
+(the force error and cost of the Coulomb and vdW cutoffs) and ``compile`` (Taichi's compile options).
 ``register(subparsers)`` adds ``bench`` to the ``taichi-dem`` CLI.
 Modules are imported lazily, so building the parser imports no Taichi.
 """
@@ -23,6 +23,7 @@ SUBCOMMANDS = {
     "sleep": ("benchmarks.sleep", "spreading indices with and without sleeping, paired over seeds"),
     "knobs": ("benchmarks.knobs", "run time against error of the spreading case's speed knobs, paired over seeds"),
     "cutoffs": ("benchmarks.cutoffs", "run time against error of the Coulomb and vdW cutoffs on the settled bed"),
+    "compile": ("benchmarks.compile", "compile time, run time and bits under Taichi's compile options"),
 }
 
 
@@ -64,7 +65,7 @@ def main(argv=None) -> int:
 
 def register(subparsers):
     """Add ``bench`` to the ``taichi-dem`` command line, forwarding to the same code."""
-    p = subparsers.add_parser("bench", help="benchmarks: throughput, accuracy, stress, sleep, knobs, cutoffs "
+    p = subparsers.add_parser("bench", help="benchmarks: throughput, accuracy, stress, sleep, knobs, cutoffs, compile "
                               "(source checkout only)", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="bench_command", metavar="SUBCOMMAND")
     add_subcommands(sub)

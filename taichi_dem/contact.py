@@ -21,7 +21,9 @@ All parameters are SI and precomputed on the host (:meth:`ContactModel.pair_tabl
 """
 from __future__ import annotations
 
+import json
 import math
+import os
 from functools import lru_cache
 
 import numpy as np
@@ -61,15 +63,54 @@ def clamped_restitution(gamma: float) -> float:
     return float(-sol.y[1, -1])
 
 
+#: where solved β values are kept between processes (one small JSON file; the solve takes ~2.5 s per
+#: restitution); TAICHI_DEM_CACHE overrides the folder, TAICHI_DEM_CACHE=off keeps nothing on disk
+_BETA_FILE = "clamped_beta_v1.json"
+
+
+def _beta_cache_path():
+    root = os.environ.get("TAICHI_DEM_CACHE")
+    if root == "off":
+        return None
+    if not root:
+        root = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+                            "taichi_dem")
+    return os.path.join(root, _BETA_FILE)
+
+
+def _read_beta_cache(path) -> dict:
+    try:
+        with open(path) as f:
+            return {str(k): float(v) for k, v in json.load(f).items()}
+    except (OSError, ValueError, TypeError, AttributeError):
+        return {}
+
+
 @lru_cache(maxsize=256)
 def clamped_beta(e: float) -> float:
-    """β (≤ 0) for which the tensile-clamped Hertz contact rebounds with restitution ``e``."""
+    """β (≤ 0) for which the tensile-clamped Hertz contact rebounds with restitution ``e`` (solved once per
+    e and kept on disk, exactly as solved: ``repr`` of e -> β)."""
     if e >= 1.0:
         return 0.0
+    path, key = _beta_cache_path(), repr(float(e))
+    known = _read_beta_cache(path) if path else {}
+    if key in known:
+        return known[key]
     from scipy.optimize import brentq
 
     gamma = brentq(lambda g: clamped_restitution(g) - e, 0.0, 200.0, xtol=1e-12, rtol=1e-12)
-    return -gamma / math.sqrt(5.0)
+    beta = -gamma / math.sqrt(5.0)
+    if path:
+        try:  # merge with what other processes wrote meanwhile; atomic replace
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            known = _read_beta_cache(path) | {key: beta}
+            tmp = f"{path}.{os.getpid()}.tmp"
+            with open(tmp, "w") as f:
+                json.dump(known, f)
+            os.replace(tmp, path)
+        except OSError:
+            pass  # a read-only home: solve again next time
+    return beta
 
 
 def damping_factor(e: float, damping: str) -> float:

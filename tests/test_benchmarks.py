@@ -19,9 +19,10 @@ sys.path.insert(0, str(ROOT))  # benchmarks/ is not an installed package
 
 
 #: the smallest spreading case that lays a layer: a 4 mm roller at 300 mm/s, one 100 µm layer of
-#: D50 = 50 µm (normal PSD) on a 0.3 mm strip, settled to 1e-2 M g D50
+#: D50 = 50 µm (normal PSD) on a 0.3 mm strip, dt 0.35 t_R, settled to 1e-2 M g D50 in the pass's
+#: Simulation (one compile a run; tests/test_spread.py runs the settle at its own time step)
 TINY_SPREAD = ("vs_mm_s=300,roller_diameter_mm=4,psd=normal,layers=1,layer_thickness_um=100,width_mm=0.3,"
-               "length_mm=0.3,settle_energy=0.01,frames=0")
+               "length_mm=0.3,settle_energy=0.01,dt_fraction=0.35,settle_dt_fraction=0.35,frames=0")
 
 
 @pytest.fixture(scope="module")
@@ -252,12 +253,12 @@ def test_sleep_tiny(out):
 
 def test_accuracy_spread_sweep_tiny(out):
     tiny = TINY_SPREAD
-    bench("accuracy", "--spread", "--no-impacts", "--spread-dt", "0.15,0.3", "--spread-precision", "f64",
+    bench("accuracy", "--spread", "--no-impacts", "--spread-dt", "0.25,0.5", "--spread-precision", "f64",
           "--spread-set", tiny, "--workers", 2, "--out", out, timeout=900)
     r = [x for x in rows(out / "accuracy_spread.csv")] if (out / "accuracy_spread.csv").exists() else []
     assert len(r) == 2 and all(x["status"] == "ok" for x in r), r
     ref = [x for x in r if x["reference"] == "True"]
-    assert len(ref) == 1 and float(ref[0]["dt_fraction"]) == 0.15
+    assert len(ref) == 1 and float(ref[0]["dt_fraction"]) == 0.25
 
 
 def test_tiled_bed_has_the_small_beds_neighbours():
@@ -382,3 +383,20 @@ def test_cutoffs_tiny(out):
         assert float(x["us_per_step"]) > 0 and float(x["err_mg"]) >= 0 and math.isfinite(float(x["err_rel"]))
     assert all(math.isfinite(float(x["err_layer_mg"])) for x in cut)
     assert "bench:cutoffs:begin" in (out / "R.md").read_text() and (out / "cutoffs.png").exists()
+
+
+def test_compile_options_tiny(out):
+    """Two option sets, one round: both compile and run, the CSV has their rows, and the engine's own CPU
+    option (Taichi's CFG pass off) gives the default's bits."""
+    from benchmarks.compile import parse_options
+
+    assert parse_options("default; cfg_optimization=False") == [("default", {}),
+                                                               ("cfg_optimization=False", {"cfg_optimization": False})]
+    with pytest.raises(Exception, match="key=value"):
+        parse_options("cfg_optimization")
+    text = bench("compile", "--n", 200, "--steps", 50, "--rounds", 1, "--options", "default;cfg_optimization=False",
+                 "--out", out)
+    r = rows(out / "compile.csv")
+    assert [x["options"] for x in r] == ["default", "cfg_optimization=False"]
+    assert all(float(x["compile_s"]) > 0 and float(x["run_s"]) > 0 for x in r)
+    assert r[1]["same_bits"] == "True", text

@@ -90,3 +90,22 @@ def test_paper_damping_without_clamp_is_eq9(table1):
     sim.add_particles(position=[[0, 0, R * 1.01]], radius=R, material=powder, velocity=[[0, 0, -0.5]])
     sim.run(steps=1200)
     assert sim.state()["velocity"][0, 2] / 0.5 == pytest.approx(0.3, rel=0.01)
+
+
+def test_clamped_beta_is_kept_on_disk_exactly_as_solved(tmp_path, monkeypatch):
+    """The solved β reproduces the restitution through the contact ODE; the value kept on disk is the same
+    float; a second process-level lookup reads it without solving; an unreadable file is solved again."""
+    from taichi_dem import contact
+
+    monkeypatch.setenv("TAICHI_DEM_CACHE", str(tmp_path))
+    solve = contact.clamped_beta.__wrapped__  # without the in-process lru_cache
+    beta = solve(0.3)
+    assert contact.clamped_restitution(-math.sqrt(5.0) * beta) == pytest.approx(0.3, abs=1e-9)
+    path = tmp_path / contact._BETA_FILE
+    assert contact._read_beta_cache(path) == {"0.3": beta}
+    calls = []
+    monkeypatch.setattr(contact, "clamped_restitution", lambda g: calls.append(g) or 0.0)
+    assert solve(0.3) == beta and calls == []  # read, not solved
+    path.write_text("{not json")
+    with pytest.raises(ValueError):  # solved again (here with the stub ODE, which brackets nothing)
+        solve(0.3)

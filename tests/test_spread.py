@@ -250,7 +250,7 @@ def test_a_starved_run_says_so_and_names_the_flag():
 
 
 TINY = dict(vs_mm_s=300, roller_diameter_mm=4, psd="normal", d50_um=50, layer_thickness_um=100, layers=2,
-            width_mm=0.3, length_mm=0.45, frames=2, checkpoint_interval=0, settle_energy=1e-3)
+            width_mm=0.3, length_mm=0.45, frames=2, checkpoint_interval=0, settle_energy=1e-3, dt_fraction=0.35)
 
 
 # ------------------------------------------------------------------------------ resume

@@ -89,7 +89,8 @@ def register(sub):
         description="Layers of powder spread one on another by a counter-rotating roller, each from a fresh "
         "supply sized to the demand (paper Table 1 materials). Units on this command line follow the paper: "
         "mm/s, mm, µm. With no flags it runs the paper's baseline (V_s = 100 mm/s, V_r/V_s = 0.5, roller "
-        "diameter 40 mm, D50 = 50 µm) with the calibrated cohesion. Outputs: metrics.json (bulk density "
+        "diameter 40 mm, D50 = 50 µm) with the cohesion scale 0.007 (a Bond number of about 10; `taichi-dem "
+        "calibrate` fits it against the experiment). Outputs: metrics.json (bulk density "
         "of the built bed, the top layer's eq. 15-18 indices, supply_left_fraction, each layer's indices), "
         "config.toml, ParaView frames (.vtp/.pvd), PNG figures, checkpoint.npz.")
     for flag, key, typ, hlp in FLAGS:

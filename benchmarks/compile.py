@@ -1,0 +1,126 @@
+"""Compile time against run time and bits: Taichi's compile options on the engine's kernels.
+
+Each option set runs in a fresh process with Taichi's offline cache off (every kernel compiled cold): a
+falling lattice of ``--n`` spheres (Table 1 powder, cohesion x 0.007, EPSD rolling, sleeping, steel floor,
+periodic in x and y) runs 10 steps (the compile: every kernel of the step is built at its first launch),
+then ``--steps`` timed steps. The rounds alternate the option sets, so that a shared machine's drift falls
+on all of them. The final positions are compared bit for bit with the first option set's.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+from benchmarks import common
+
+NAME = "compile"
+OPTION_SETS = "default;cfg_optimization=False;advanced_optimization=False"
+
+CASE = r"""
+import json, sys, time
+import numpy as np
+import taichi as ti
+opts = json.loads(sys.argv[1])
+n, steps, out = int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.ERROR, offline_cache=False, **opts)
+import taichi_dem as td
+from taichi_dem.materials import table1_model
+powder, steel, model = table1_model(cohesion=True, hamaker_scale=0.007)
+model.pair_table()  # the host-side restitution solve, outside the compile time
+side = int(np.ceil(np.sqrt(n / 20)))
+a, L = 84e-6, side * 84e-6
+g = (np.arange(side) + 0.5) * a
+layers = int(np.ceil(n / side**2))
+pos = np.array([(x, y, (k + 0.5) * a) for k in range(layers) for x in g for y in g])[:n]
+pos += np.random.default_rng(0).uniform(-5e-6, 5e-6, pos.shape)
+sim = td.Simulation(domain=td.Box(lo=(0, 0, 0), hi=(L, L, (layers + 20) * a), periodic=(True, True, False)),
+                    model=model, gravity=(0, 0, -9.81), dt=1e-7,
+                    sleep=td.Sleep(speed=2e-4, steps=2000, wake_distance=5e-5))
+sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
+sim.add_particles(position=pos, radius=np.full(len(pos), 2e-5), material=powder,
+                  velocity=np.tile([0.0, 0.0, -0.5], (len(pos), 1)))
+t0 = time.perf_counter(); sim.run(steps=10); t1 = time.perf_counter()
+sim.run(steps=steps); t2 = time.perf_counter()
+np.save(out, sim.state()["position"])
+print(json.dumps(dict(compile_s=t1 - t0, run_s=t2 - t1)))
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser):
+    p.add_argument("--n", type=int, default=3000, help="spheres")
+    p.add_argument("--steps", type=int, default=12000, help="timed steps after the compile")
+    p.add_argument("--rounds", type=int, default=3, help="alternating rounds of all option sets")
+    p.add_argument("--options", default=OPTION_SETS,
+                   help="option sets separated by ';', each 'default' or comma-separated ti.init key=value")
+    p.add_argument("--out", default=None)
+    p.add_argument("--record", action="store_true", help="write the section of RESULTS.md")
+    p.add_argument("--results", default=None)
+
+
+def parse_options(text: str) -> list[tuple[str, dict]]:
+    sets = []
+    for item in (s.strip() for s in text.split(";")):
+        if not item:
+            continue
+        if item == "default":
+            sets.append((item, {}))
+            continue
+        opts = {}
+        for kv in item.split(","):
+            k, sep, v = kv.partition("=")
+            if not sep or not k.strip():
+                raise common.ArgumentError(f"--options: {kv!r} is not key=value")
+            v = v.strip()
+            opts[k.strip()] = {"true": True, "false": False}.get(v.lower(), v)
+        sets.append((item, opts))
+    if not sets:
+        raise common.ArgumentError("--options: no option set given")
+    return sets
+
+
+def run(args, argv=None) -> int:
+    import numpy as np
+
+    sets = parse_options(args.options)
+    out = common.out_dir(args.out)
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    rows = []
+    for r in range(args.rounds):
+        for label, opts in sets:
+            npy = out / f"compile_positions_{sets.index((label, opts))}.npy"
+            proc = subprocess.run([sys.executable, "-c", CASE, json.dumps(opts), str(args.n), str(args.steps),
+                                   str(npy)], capture_output=True, text=True, env=env)
+            if proc.returncode != 0:
+                raise RuntimeError(f"{label}: {proc.stderr[-2000:]}")
+            res = json.loads(proc.stdout.strip().splitlines()[-1])
+            same = bool(np.array_equal(np.load(out / "compile_positions_0.npy"), np.load(npy)))
+            rows.append(dict(round=r + 1, options=label, compile_s=res["compile_s"], run_s=res["run_s"],
+                             same_bits=same))
+            print(f"round {r + 1}: {label}: compile {res['compile_s']:.1f} s, {args.steps} steps "
+                  f"{res['run_s']:.2f} s, same bits as '{sets[0][0]}': {same}", flush=True)
+    common.write_csv(out / "compile.csv", rows)
+    summary = []
+    for label, _ in sets:
+        mine = [x for x in rows if x["options"] == label]
+        summary.append(dict(options=label, compile_s=statistics.median(x["compile_s"] for x in mine),
+                            run_s=statistics.median(x["run_s"] for x in mine),
+                            same_bits="yes" if all(x["same_bits"] for x in mine) else "no"))
+    base = summary[0]
+    for s in summary:
+        s["compile_ratio"], s["run_ratio"] = s["compile_s"] / base["compile_s"], s["run_s"] / base["run_s"]
+    cols = [("options", "ti.init options", "s"), ("compile_s", "compile s (median)", ".3g"),
+            ("compile_ratio", "compile / default", ".2f"), ("run_s", f"{args.steps} steps s (median)", ".3g"),
+            ("run_ratio", "run / default", ".2f"), ("same_bits", "same bits", "s")]
+    common.print_table(summary, cols, title=f"{args.n} spheres, {args.rounds} rounds")
+    if args.record:
+        body = (f"{args.n} spheres, {args.rounds} alternating rounds, each option set in a fresh process with "
+                "the offline cache off.\n\n" + common.markdown_table(summary, cols))
+        common.update_results(NAME, "Compile options", body, common.machine_info(),
+                              common.command_line(NAME, argv or []), args.results)
+    return 0
