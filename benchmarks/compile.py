@@ -1,10 +1,12 @@
 """Compile time against run time and bits: Taichi's compile options on the engine's kernels.
 
 Each option set runs in a fresh process with Taichi's offline cache off (every kernel compiled cold): a
-falling lattice of ``--n`` spheres (Table 1 powder, cohesion x 0.007, EPSD rolling, sleeping, steel floor,
-periodic in x and y) runs 10 steps (the compile: every kernel of the step is built at its first launch),
-then ``--steps`` timed steps. The rounds alternate the option sets, so that a shared machine's drift falls
-on all of them. The final positions are compared bit for bit with the first option set's.
+falling lattice of ``--n`` spheres (Table 1 powder, cohesion x 0.007, EPSD rolling, with and without
+sleeping (``--sleep``), steel floor, periodic in x and y) runs 10 steps and ``--steps`` steps (every kernel is
+built at its first launch; the list rebuild's first comes in those steps), then ``--steps`` timed steps.
+"compile" is the first 10 steps plus the first block's time over the timed block's. The rounds alternate the option
+sets, so that a shared machine's drift falls on all of them. The final positions are compared bit for
+bit with the first option set's.
 """
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ import json, sys, time
 import numpy as np
 import taichi as ti
 opts = json.loads(sys.argv[1])
-n, steps, out = int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+n, steps, out, sleep = int(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5] == "on"
 ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.ERROR, offline_cache=False, **opts)
 import taichi_dem as td
 from taichi_dem.materials import table1_model
@@ -40,14 +42,15 @@ pos = np.array([(x, y, (k + 0.5) * a) for k in range(layers) for x in g for y in
 pos += np.random.default_rng(0).uniform(-5e-6, 5e-6, pos.shape)
 sim = td.Simulation(domain=td.Box(lo=(0, 0, 0), hi=(L, L, (layers + 20) * a), periodic=(True, True, False)),
                     model=model, gravity=(0, 0, -9.81), dt=1e-7,
-                    sleep=td.Sleep(speed=2e-4, steps=2000, wake_distance=5e-5))
+                    sleep=td.Sleep(speed=2e-4, steps=2000, wake_distance=5e-5) if sleep else None)
 sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
 sim.add_particles(position=pos, radius=np.full(len(pos), 2e-5), material=powder,
                   velocity=np.tile([0.0, 0.0, -0.5], (len(pos), 1)))
 t0 = time.perf_counter(); sim.run(steps=10); t1 = time.perf_counter()
-sim.run(steps=steps); t2 = time.perf_counter()
+sim.run(steps=steps); t2 = time.perf_counter()  # the list rebuild's kernels compile at its first launch
+sim.run(steps=steps); t3 = time.perf_counter()
 np.save(out, sim.state()["position"])
-print(json.dumps(dict(compile_s=t1 - t0, run_s=t2 - t1)))
+print(json.dumps(dict(compile_s=(t1 - t0) + (t2 - t1) - (t3 - t2), run_s=t3 - t2)))
 """
 
 
@@ -57,6 +60,7 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--rounds", type=int, default=3, help="alternating rounds of all option sets")
     p.add_argument("--options", default=OPTION_SETS,
                    help="option sets separated by ';', each 'default' or comma-separated ti.init key=value")
+    p.add_argument("--sleep", default="on,off", help="sleeping on, off or both (on,off)")
     p.add_argument("--out", default=None)
     p.add_argument("--record", action="store_true", help="write the section of RESULTS.md")
     p.add_argument("--results", default=None)
@@ -87,34 +91,41 @@ def run(args, argv=None) -> int:
     import numpy as np
 
     sets = parse_options(args.options)
+    sleeps = [s.strip() for s in args.sleep.split(",") if s.strip()]
+    if not sleeps or any(s not in ("on", "off") for s in sleeps):
+        raise common.ArgumentError(f"--sleep: give on, off or on,off, got {args.sleep!r}")
     out = common.out_dir(args.out)
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     rows = []
     for r in range(args.rounds):
-        for label, opts in sets:
-            npy = out / f"compile_positions_{sets.index((label, opts))}.npy"
-            proc = subprocess.run([sys.executable, "-c", CASE, json.dumps(opts), str(args.n), str(args.steps),
-                                   str(npy)], capture_output=True, text=True, env=env)
-            if proc.returncode != 0:
-                raise RuntimeError(f"{label}: {proc.stderr[-2000:]}")
-            res = json.loads(proc.stdout.strip().splitlines()[-1])
-            same = bool(np.array_equal(np.load(out / "compile_positions_0.npy"), np.load(npy)))
-            rows.append(dict(round=r + 1, options=label, compile_s=res["compile_s"], run_s=res["run_s"],
-                             same_bits=same))
-            print(f"round {r + 1}: {label}: compile {res['compile_s']:.1f} s, {args.steps} steps "
-                  f"{res['run_s']:.2f} s, same bits as '{sets[0][0]}': {same}", flush=True)
+        for sleep in sleeps:
+            for k, (label, opts) in enumerate(sets):
+                npy = out / f"compile_positions_{sleep}_{k}.npy"
+                proc = subprocess.run([sys.executable, "-c", CASE, json.dumps(opts), str(args.n), str(args.steps),
+                                       str(npy), sleep], capture_output=True, text=True, env=env)
+                if proc.returncode != 0:
+                    raise RuntimeError(f"{label}: {proc.stderr[-2000:]}")
+                res = json.loads(proc.stdout.strip().splitlines()[-1])
+                same = bool(np.array_equal(np.load(out / f"compile_positions_{sleep}_0.npy"), np.load(npy)))
+                rows.append(dict(round=r + 1, sleep=sleep, options=label, compile_s=res["compile_s"],
+                                 run_s=res["run_s"], same_bits=same))
+                print(f"round {r + 1}, sleeping {sleep}: {label}: compile {res['compile_s']:.1f} s, {args.steps} "
+                      f"steps {res['run_s']:.2f} s, same bits as '{sets[0][0]}': {same}", flush=True)
     common.write_csv(out / "compile.csv", rows)
     summary = []
-    for label, _ in sets:
-        mine = [x for x in rows if x["options"] == label]
-        summary.append(dict(options=label, compile_s=statistics.median(x["compile_s"] for x in mine),
-                            run_s=statistics.median(x["run_s"] for x in mine),
-                            same_bits="yes" if all(x["same_bits"] for x in mine) else "no"))
-    base = summary[0]
-    for s in summary:
-        s["compile_ratio"], s["run_ratio"] = s["compile_s"] / base["compile_s"], s["run_s"] / base["run_s"]
-    cols = [("options", "ti.init options", "s"), ("compile_s", "compile s (median)", ".3g"),
+    for sleep in sleeps:
+        base = None
+        for label, _ in sets:
+            mine = [x for x in rows if x["options"] == label and x["sleep"] == sleep]
+            row = dict(sleep=sleep, options=label, compile_s=statistics.median(x["compile_s"] for x in mine),
+                       run_s=statistics.median(x["run_s"] for x in mine),
+                       same_bits="yes" if all(x["same_bits"] for x in mine) else "no")
+            base = base or row
+            row["compile_ratio"], row["run_ratio"] = row["compile_s"] / base["compile_s"], row["run_s"] / base["run_s"]
+            summary.append(row)
+    cols = [("sleep", "sleeping", "s"), ("options", "ti.init options", "s"),
+            ("compile_s", "compile s (median)", ".3g"),
             ("compile_ratio", "compile / default", ".2f"), ("run_s", f"{args.steps} steps s (median)", ".3g"),
             ("run_ratio", "run / default", ".2f"), ("same_bits", "same bits", "s")]
     common.print_table(summary, cols, title=f"{args.n} spheres, {args.rounds} rounds")

@@ -2,7 +2,8 @@
 engine's compile options.
 
 On the CPU, Taichi's control-flow-graph optimisation pass is off (``cfg_optimization=False``): the engine's
-kernels then compile about a third faster and run the same bits at the same speed (docs/performance.md).
+kernels then compile in about half the time and run the same bits at the same speed
+(``python -m benchmarks compile``, benchmarks/RESULTS.md).
 ``ti.init`` called directly works as well; it only compiles slower.
 """
 from __future__ import annotations

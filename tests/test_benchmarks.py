@@ -395,7 +395,7 @@ def test_compile_options_tiny(out):
     with pytest.raises(Exception, match="key=value"):
         parse_options("cfg_optimization")
     text = bench("compile", "--n", 200, "--steps", 50, "--rounds", 1, "--options", "default;cfg_optimization=False",
-                 "--out", out)
+                 "--sleep", "on", "--out", out)
     r = rows(out / "compile.csv")
     assert [x["options"] for x in r] == ["default", "cfg_optimization=False"]
     assert all(float(x["compile_s"]) > 0 and float(x["run_s"]) > 0 for x in r)
