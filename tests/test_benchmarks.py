@@ -19,10 +19,9 @@ sys.path.insert(0, str(ROOT))  # benchmarks/ is not an installed package
 
 
 #: the smallest spreading case that lays a layer: a 4 mm roller at 300 mm/s, one 100 µm layer of
-#: D50 = 50 µm (normal PSD) on a 0.3 mm strip, dt 0.35 t_R, settled to 1e-2 M g D50 in the pass's
-#: Simulation (one compile a run; tests/test_spread.py runs the settle at its own time step)
+#: D50 = 50 µm (normal PSD) on a 0.3 mm strip, dt 0.35 t_R, settled to 1e-2 M g D50
 TINY_SPREAD = ("vs_mm_s=300,roller_diameter_mm=4,psd=normal,layers=1,layer_thickness_um=100,width_mm=0.3,"
-               "length_mm=0.3,settle_energy=0.01,dt_fraction=0.35,settle_dt_fraction=0.35,frames=0")
+               "length_mm=0.3,settle_energy=0.01,dt_fraction=0.35,frames=0")
 
 
 @pytest.fixture(scope="module")

@@ -107,11 +107,9 @@ def _roller(c: SpreadConfig, lay: Layout, steel, layer: int, start_x: float):
                      start_time=0.0)
 
 
-def make_sim(c: SpreadConfig, lay: Layout, layer: int, particles: dict, roller_x: float, failure_dir=".",
-             dt_fraction=None):
+def make_sim(c: SpreadConfig, lay: Layout, layer: int, particles: dict, roller_x: float, failure_dir="."):
     """A Simulation with the scene's walls, the roller parked at ``roller_x`` at the height of pass
-    ``layer``, and ``particles`` (dict with position, radius, optional velocity, charge), stepping at
-    ``dt_fraction`` (default ``c.dt_fraction``) of the PSD's smallest Rayleigh time. Returns
+    ``layer``, and ``particles`` (dict with position, radius, optional velocity, charge). Returns
     (sim, roller, powder)."""
     import taichi_dem as td
 
@@ -122,8 +120,7 @@ def make_sim(c: SpreadConfig, lay: Layout, layer: int, particles: dict, roller_x
     cut = dict(vdw_cutoff=c.vdw_cutoff_um * 1e-6) if c.vdw_cutoff_um is not None else {}
     powder, steel, model = table1_materials(c.cohesion, c.hamaker_scale, model_kw=cut,
                                             shear_modulus_scale=c.shear_modulus_scale or 1.0)
-    # fixed by the PSD's bound, not the sample
-    dt = (dt_fraction or c.dt_fraction) * rayleigh_time(powder, 0.5 * lay.d_min)
+    dt = c.dt_fraction * rayleigh_time(powder, 0.5 * lay.d_min)  # fixed by the PSD's bound, not the sample
     sleep = (Sleep(speed=c.sleep_speed_mm_s * 1e-3, steps=c.sleep_steps, wake_distance=lay.d50)
              if c.sleep_speed_mm_s > 0 else None)
     n = len(particles["radius"])
@@ -224,20 +221,6 @@ def settle(sim, c: SpreadConfig, supply_mass: float, d50: float, on_chunk=None, 
         if ke < target:
             return dict(steps=sim.step - s0, energy_ratio=ratio, rested=True)
     return dict(steps=sim.step - s0, energy_ratio=ratio, rested=False)
-
-
-def settle_at_its_dt(c: SpreadConfig, lay: Layout, layer: int, sim, roller, supply_mass: float, out: str,
-                     on_chunk=None) -> dict:
-    """:func:`settle` the state of ``sim`` in a Simulation stepping at ``c.settle_dt_fraction``, then put
-    the state at rest (springs and all) back into ``sim``; as :func:`settle` returns."""
-    if c.settle_dt_fraction == c.dt_fraction:
-        return settle(sim, c, supply_mass, lay.d50, on_chunk=on_chunk, x_max=lay.x_end)
-    ck = sim.checkpoint()
-    fast, _, _ = make_sim(c, lay, layer, ck, roller.start_x, failure_dir=out, dt_fraction=c.settle_dt_fraction)
-    fast.restore(ck)
-    r = settle(fast, c, supply_mass, lay.d50, on_chunk=on_chunk, x_max=lay.x_end)
-    sim.restore(fast.checkpoint())
-    return r
 
 
 # ------------------------------------------------------------------------------------------ driver
@@ -354,7 +337,7 @@ def run_spread(c: SpreadConfig, out: str, resume: bool = False, progress: bool =
                             print(f"  layer {k + 1}/{c.layers} settling: {steps} steps, kinetic energy "
                                   f"{ratio:.2g} x M g D50 (target {c.settle_energy:g})", flush=True)
 
-                    r = settle_at_its_dt(c, lay, k, sim, roller, state["supply_mass"], out, tell)
+                    r = settle(sim, c, state["supply_mass"], lay.d50, on_chunk=tell, x_max=lay.x_end)
                     state["settle_steps"] = r["steps"]
                     say(f"  layer {k + 1}/{c.layers}: supply of {sim.n_particles - state['supply_first']} "
                         f"particles settled in {r['steps']} steps ({time.perf_counter() - t0:.0f} s), "

@@ -15,9 +15,7 @@ Geometry (x along the pass, y along the roller axis, z up; SI inside, config in 
   lays (:func:`supply_plan`): layer thickness x the whole length the roller lays powder over x width x
   ``LAYER_PACKING`` x ``supply_margin``. The first is inserted at random and thrown down; later ones are
   the first settled heap, shifted along y by a random fraction of the period and lifted onto the bed.
-  Each is settled to rest by a kinetic-energy criterion, at a time step of ``settle_dt_fraction`` of the
-  Rayleigh time (stable up to 1 in the stress tests; the pass runs at ``dt_fraction``: only the state at
-  rest goes on), and the roller is placed just clear of it (the
+  Each is settled to rest by a kinetic-energy criterion and the roller is placed just clear of it (the
   wedge under a 40 mm roller is long: its front surface is sqrt(2R(h - gap)) ahead of its lowest line at
   height h).
 * **The pass** ends when the roller has left the formation zone: its surface is no longer above the zone
@@ -68,7 +66,6 @@ RANGES = {
     "supply_margin": (1.0, 10.0, "(x the demand)"),
     "heap_height_um": (20.0, 20000.0, "µm"),
     "dt_fraction": (0.01, 1.0, "of the Rayleigh time"),
-    "settle_dt_fraction": (0.01, 1.0, "of the Rayleigh time"),
     "hamaker_scale": (1e-6, 1.0, ""),
     "sleep_speed_mm_s": (0.0, 100.0, "mm/s"),
     "sleep_steps": (1, 10**7, "steps"),
@@ -138,7 +135,6 @@ class SpreadConfig:
     pair_list: str = "auto"           # Simulation(pair_list=...)
     cpu_path: str = "team"            # "team" (all Taichi threads, many steps per launch), "serial", "auto"
     dt_fraction: float = 0.15         # dt = this x the Rayleigh time of the PSD's smallest particle
-    settle_dt_fraction: float = 0.5   # the same while a supply settles (only its state at rest is kept)
     settle_steps: int = 400000        # most steps a heap may take to come to rest
     settle_energy: float = 1e-4       # at rest: kinetic energy below this x (supply mass x g x D50)
     frames: int = 20
@@ -347,11 +343,11 @@ def supply_plan(t: float, heap_h: float, rest_length: float, margin: float, supp
 def supply_key(c: SpreadConfig) -> str:
     """Hash of everything that determines the first settled supply (seed included)."""
     keys = ("roller_diameter_mm", "d50_um", "psd", "psd_spread", "psd_fine_cut", "psd_coarse_cut", "seed",
-            "precision", "settle_dt_fraction", "settle_steps", "settle_energy", "cohesion", "hamaker_scale",
+            "precision", "dt_fraction", "settle_steps", "settle_energy", "cohesion", "hamaker_scale",
             "charge_factor", "pair_list", "supply_margin", "shear_modulus_scale", "skin_fraction",
             "vdw_cutoff_um", "sleep_speed_mm_s", "sleep_steps")
     lay = Layout.of(c)
-    geo = dict(t=lay.gap, width=lay.width, x_h1=lay.x_h1, x_hi=lay.x_hi, z_hi=lay.z_hi, H=lay.heap_h, v=3)
+    geo = dict(t=lay.gap, width=lay.width, x_h1=lay.x_h1, x_hi=lay.x_hi, z_hi=lay.z_hi, H=lay.heap_h, v=2)
     blob = json.dumps({k: getattr(c, k) for k in keys} | geo, sort_keys=True)
     if c.psd not in PSD_KINDS:
         with open(c.psd, "rb") as f:
