@@ -56,7 +56,7 @@ print(json.dumps(dict(compile_s=(t1 - t0) + (t2 - t1) - (t3 - t2), run_s=t3 - t2
 
 def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--n", type=int, default=3000, help="spheres")
-    p.add_argument("--steps", type=int, default=12000, help="timed steps after the compile")
+    p.add_argument("--steps", type=int, default=12000, help="steps of the warm-up block and of the timed block")
     p.add_argument("--rounds", type=int, default=3, help="alternating rounds of all option sets")
     p.add_argument("--options", default=OPTION_SETS,
                    help="option sets separated by ';', each 'default' or comma-separated ti.init key=value")

@@ -36,29 +36,27 @@ def gpu_available():
 
 
 #: tests that share an expensive module-scoped fixture run on one pytest-xdist worker (``--dist
-#: loadgroup``); every other test is handed out on its own. Keys: module name, or (module, test name prefix).
+#: loadgroup``); every other test is handed out on its own. Key: the start of the test's id below tests/.
 XDIST_GROUPS = {
-    "test_cohesion": "cohesion beds",
-    "test_metrics": "metrics bed",
-    "test_oblique": "oblique impacts",
-    "test_study_cli": "study cli",
-    "test_study_optimize": "study fits",
-    "test_study_rsm": "study fits",
-    "test_study_runner": "study fits",
-    ("test_spread", "test_tiny_two_layer"): "straight spread",
-    ("test_spread", "test_resumed_spread"): "straight spread",
-    ("test_benchmarks", "test_throughput_tiny"): "500-sphere bed",
-    ("test_benchmarks", "test_stress_tiny"): "500-sphere bed",
-    ("test_benchmarks", "test_cutoffs_tiny"): "500-sphere bed",
+    "test_cohesion.py": "cohesion beds",
+    "test_metrics.py": "metrics bed",
+    "test_oblique.py": "oblique impacts",
+    "test_study_cli.py": "study cli",
+    "test_study_optimize.py": "study fits",
+    "test_study_rsm.py": "study fits",
+    "test_study_runner.py": "study fits",
+    "test_spread.py::test_tiny_two_layer": "straight spread",
+    "test_spread.py::test_resumed_spread": "straight spread",
+    "test_benchmarks.py::test_throughput_tiny": "500-sphere bed",
+    "test_benchmarks.py::test_stress_tiny": "500-sphere bed",
+    "test_benchmarks.py::test_cutoffs_tiny": "500-sphere bed",
 }
 
 
 @pytest.hookimpl(tryfirst=True)  # before xdist's worker reads the marks
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        module = item.module.__name__.rpartition(".")[2]
-        group = XDIST_GROUPS.get(module) or next(
-            (g for k, g in XDIST_GROUPS.items() if isinstance(k, tuple) and k[0] == module
-             and item.name.startswith(k[1])), None)
+        test_id = item.nodeid.rpartition("tests/")[2]
+        group = next((g for start, g in XDIST_GROUPS.items() if test_id.startswith(start)), None)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
