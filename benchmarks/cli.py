@@ -2,7 +2,8 @@
 
 Subcommands (one module each): ``throughput`` (settled-bed particle-steps/s, bytes, kernel phases, LIGGGHTS
 side by side), ``accuracy`` (run time against error of binary impacts and the spreading case), ``stress``
-(stability stress tests, PASS/FAIL), ``sleep`` (spreading indices with and without sleeping, over seeds),
+(stability stress tests, PASS/FAIL), ``sleep`` (spreading indices with and without sleeping, over seeds), ``rest``
+(the cost of a sleeping particle against an awake one),
 ``knobs`` (the spreading indices' error at other dt and precision settings, over seeds), ``cutoffs``
 (the force error and cost of the Coulomb and vdW cutoffs) and ``compile`` (Taichi's compile options).
 ``register(subparsers)`` adds ``bench`` to the ``taichi-dem`` CLI.
@@ -21,6 +22,7 @@ SUBCOMMANDS = {
     "accuracy": ("benchmarks.accuracy", "run time against error: binary impacts (and --spread)"),
     "stress": ("benchmarks.stress", "stability stress tests, PASS/FAIL per case"),
     "sleep": ("benchmarks.sleep", "spreading indices with and without sleeping, paired over seeds"),
+    "rest": ("benchmarks.rest", "cost of a sleeping particle against an awake one, settled bed"),
     "knobs": ("benchmarks.knobs", "run time against error of the spreading case's speed knobs, paired over seeds"),
     "cutoffs": ("benchmarks.cutoffs", "run time against error of the Coulomb and vdW cutoffs on the settled bed"),
     "compile": ("benchmarks.compile", "compile time, run time and bits under Taichi's compile options"),

@@ -90,9 +90,15 @@ class ContactPass:
     @ti.func
     def row(self, i, t, dt, hist_dt):
         """Particle i's list row and walls, unless it sleeps with the gather (then it keeps the
-        force it fell asleep with); the half lists visit a sleeper's row for its awake partners."""
+        force it fell asleep with); the half lists visit a sleeper's row for its awake partners,
+        and skip it when no particle near it was awake at the last drift (:meth:`NeighborList.quiet`;
+        a pass that does not advance the history, after a start or a restore, visits every row)."""
         if ti.static(self.sw.sleep and not self.sw.half):
             if self.st.asleep[i] == 0 or self.st.asleep[i] == 3:  # 1, 2: asleep when the pass began
+                self.particle_forces(i, t, dt, hist_dt)
+        elif ti.static(self.sw.sleep):
+            if (self.st.asleep[i] == 0 or hist_dt == 0.0
+                    or not self.st.nl.quiet(i, t - 1.5 * ti.cast(dt, ti.f64))):  # stamps of the last drift: t - dt
                 self.particle_forces(i, t, dt, hist_dt)
         else:
             self.particle_forces(i, t, dt, hist_dt)
@@ -255,39 +261,39 @@ class ContactPass:
                     force += fq
                     if ti.static(self.sw.half):
                         self.push_force(j, self.side_of(j, s_i), -fq)
-        # walls for sleepers too: one woken in this pass (its state is read as at the pass start)
-        # then has its wall force in its first step
-        for w in ti.static(range(self.sw.n_walls)):
-            h, nw, vs, ws = wall_geometry(self.sw.wall_kinds[w], self.pr.w_origin[w], self.pr.w_axis[w],
-                                          self.pr.w_radius[w], self.pr.w_vel[w], self.pr.w_omega[w],
-                                          xi_pos, t)
-            delta = ri - ti.cast(h, self.sw.real)
-            f_coh_w = ti.cast(0.0, self.sw.real)
-            if ti.static(self.sw.vdw):
-                f_coh_w = vdw_force(self.pr.pair["hamaker"][mi, self.pr.w_mat[w]], ri, -delta, self.pr.vdw_z0,
-                                    self.pr.vdw_cutoff, self.pr.vdw_scale)
-                force += f_coh_w * ti.cast(nw, self.sw.real)  # eq. 12
-            if ti.static(self.sw.coulomb and self.sw.wall_conducting[w]):
-                if h < self.pr.coulomb_cutoff:
-                    force += (image_force(self.st.charge[i], ti.cast(h, self.sw.real), ri)  # eq. 14
-                              * ti.cast(nw, self.sw.real))
-            if delta > 0.0:
-                nrm = ti.cast(nw, self.sw.real)
-                vc = (vi - ti.cast(vs, self.sw.real)) + (ri * wi).cross(nrm)
-                mr = zero3
-                inertia_r = ti.cast(0.0, self.sw.real)
-                if ti.static(self.sw.rolling == EPSD):
-                    mr = self.st.mr_w[i, w]
-                    inertia_r = roll_i
-                fc, tt, m_roll, hist, mr = self.contact(mi, self.pr.w_mat[w], nrm, delta, vc,
-                                                (vpi - ti.cast(vs, self.sw.real)).dot(nrm),
-                                                wi - ti.cast(ws, self.sw.real), ri, m_i, ri, inv_ii,
-                                                inertia_r, self.st.xi_w[i, w], mr, dt, hist_dt, f_coh_w)
-                force += fc
-                torque += ri * tt + m_roll
-                self.store_history(i, w, hist, mr, True)
-            else:
-                self.store_history(i, w, zero3, zero3, True)
+        # walls: not for a sleeper of the half lists (its force is not used: woken, it rests a pass)
+        if not i_asleep:
+            for w in ti.static(range(self.sw.n_walls)):
+                h, nw, vs, ws = wall_geometry(self.sw.wall_kinds[w], self.pr.w_origin[w], self.pr.w_axis[w],
+                                              self.pr.w_radius[w], self.pr.w_vel[w], self.pr.w_omega[w],
+                                              xi_pos, t)
+                delta = ri - ti.cast(h, self.sw.real)
+                f_coh_w = ti.cast(0.0, self.sw.real)
+                if ti.static(self.sw.vdw):
+                    f_coh_w = vdw_force(self.pr.pair["hamaker"][mi, self.pr.w_mat[w]], ri, -delta, self.pr.vdw_z0,
+                                        self.pr.vdw_cutoff, self.pr.vdw_scale)
+                    force += f_coh_w * ti.cast(nw, self.sw.real)  # eq. 12
+                if ti.static(self.sw.coulomb and self.sw.wall_conducting[w]):
+                    if h < self.pr.coulomb_cutoff:
+                        force += (image_force(self.st.charge[i], ti.cast(h, self.sw.real), ri)  # eq. 14
+                                  * ti.cast(nw, self.sw.real))
+                if delta > 0.0:
+                    nrm = ti.cast(nw, self.sw.real)
+                    vc = (vi - ti.cast(vs, self.sw.real)) + (ri * wi).cross(nrm)
+                    mr = zero3
+                    inertia_r = ti.cast(0.0, self.sw.real)
+                    if ti.static(self.sw.rolling == EPSD):
+                        mr = self.st.mr_w[i, w]
+                        inertia_r = roll_i
+                    fc, tt, m_roll, hist, mr = self.contact(mi, self.pr.w_mat[w], nrm, delta, vc,
+                                                    (vpi - ti.cast(vs, self.sw.real)).dot(nrm),
+                                                    wi - ti.cast(ws, self.sw.real), ri, m_i, ri, inv_ii,
+                                                    inertia_r, self.st.xi_w[i, w], mr, dt, hist_dt, f_coh_w)
+                    force += fc
+                    torque += ri * tt + m_roll
+                    self.store_history(i, w, hist, mr, True)
+                else:
+                    self.store_history(i, w, zero3, zero3, True)
         if ti.static(self.sw.half):
             self.push_force(i, 0, force)
             self.push_torque(i, 0, torque)

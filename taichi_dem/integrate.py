@@ -87,14 +87,19 @@ class Integrator:
                 self.st.asleep[i] = 2
             if self.st.asleep[i] == 2:  # woken: integrate from rest, springs as they are
                 self.st.asleep[i] = 0
-                if ti.static(not self.sw.half):  # its own copies of the pair springs froze meanwhile
-                    self.st.asleep[i] = 3
                 self.st.calm[i] = 0
-            if self.st.asleep[i] == 1:
+                if ti.static(self.sw.half):  # its force of the last pass is partial (sleepers skip
+                    moving = False  # their walls and sleeping partners): at rest until a full one
+                else:  # its own copies of the pair springs froze meanwhile
+                    self.st.asleep[i] = 3
+            if self.st.asleep[i] == 1 or not moving:
                 if ti.static(self.sw.half):
                     self.st.f[i] = ti.Vector.zero(self.sw.real, 3)
                     self.st.t[i] = ti.Vector.zero(self.sw.real, 3)
                 moving = False
+            if ti.static(self.st.nl.stamps):
+                if self.st.asleep[i] != 1:  # awake in the coming pass
+                    self.st.nl.stamp(i, t)
         if moving:
             a = self.st.f[i] / self.st.mass[i] + g
             v = self.st.v[i] + k * a

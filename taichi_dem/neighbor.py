@@ -48,13 +48,15 @@ def serial_light(size: int) -> bool:
 class NeighborList:
     def __init__(self, capacity: int, max_neighbors: int, lo, hi, periodic, cell_size: float,
                  contact_extra: float = 0.0, far_range: float = 0.0, max_far: int = 0,
-                 half: bool = False, colored: bool = False, row_fields=(), row_fields_new=()):
+                 half: bool = False, colored: bool = False, row_fields=(), row_fields_new=(),
+                 stamps: bool = False):
         """``contact_extra``: gap added to r_i + r_j + skin (the vdW cutoff); ``far_range`` > 0 also
         builds a second, history-free list of all j with |x_j - x_i| < far_range (charges).
         ``colored`` (with ``half``): also group the particles in slabs for the slab list's force loop.
         ``row_fields`` / ``row_fields_new``: unplaced (capacity, K) fields that go with the list's
         slots (the contact history), placed beside ``nb`` / ``nb_new`` so an entry's partner id
-        and history share a cache line."""
+        and history share a cache line. ``stamps``: keep each particle's cell at the last build
+        (``home``) and a time stamp per cell (:meth:`stamp`, :meth:`quiet`), for sleeping."""
         self.capacity = int(capacity)
         self.light = serial_light(self.capacity)  # serialize the light loops (SERIAL_LIGHT_BELOW)
         self.K = int(max_neighbors)
@@ -92,6 +94,10 @@ class NeighborList:
             self._init_slabs()
         self.overflow_particle = ti.field(ti.i32, shape=())
         self.overflow_count = ti.field(ti.i32, shape=())
+        self.stamps = bool(stamps)
+        if self.stamps:
+            self.home = ti.field(ti.i32, shape=self.capacity)  # cell at the last build (set_home)
+            self.cell_stamp = ti.field(ti.f64, shape=self.n_cells)  # last time an awake particle was there
 
     def _init_slabs(self):
         """Slabs across the axis with the most cells, one cell (the list range) thick, so every
@@ -305,6 +311,75 @@ class NeighborList:
     def cell_index(self, c):
         return (c[2] * self.nc[1] + c[1]) * self.nc[0] + c[0]
 
+    @ti.func
+    def stencil(self):
+        """Offsets (lo, hi) of the 27-cell stencil per axis; a periodic axis of 1-2 cells visits
+        each of its cells once."""
+        lo_off = ti.Vector([-1, -1, -1])
+        hi_off = ti.Vector([1, 1, 1])
+        for a in ti.static(range(3)):
+            if ti.static(self.periodic[a] and self.nc[a] < 3):
+                lo_off[a] = 0
+                hi_off[a] = self.nc[a] - 1
+        return lo_off, hi_off
+
+    @ti.func
+    def neighbor_cell(self, ci, dx, dy, dz):
+        """(inside the grid, index) of the cell at offset (dx, dy, dz) from cell ci, wrapped on periodic axes."""
+        cc = ci + ti.Vector([dx, dy, dz])
+        inside = True
+        for a in ti.static(range(3)):
+            if ti.static(self.periodic[a]):
+                cc[a] = (cc[a] + self.nc[a]) % self.nc[a]
+            elif cc[a] < 0 or cc[a] >= self.nc[a]:
+                inside = False
+        return inside, self.cell_index(cc)
+
+    # ------------------------------------------------------------------ stamps (sleeping)
+    @ti.func
+    def set_home(self, i):
+        """Particle i's cell at this build (call once the build stands, before renumbering)."""
+        self.home[i] = self.cell_of[i]
+
+    @ti.func
+    def shifted(self, c, d: ti.template(), a: ti.template()):
+        """Cell coordinate c + d along axis a: wrapped on a periodic axis, clamped at a closed side
+        (there the edge cell stands for the missing one: visited twice, harmless for stamps)."""
+        s = c + d
+        if ti.static(self.periodic[a]):
+            if s < 0:
+                s += self.nc[a]
+            elif s >= self.nc[a]:
+                s -= self.nc[a]
+        else:
+            s = ti.min(ti.max(s, 0), self.nc[a] - 1)
+        return s
+
+    @ti.func
+    def stamp(self, i, t):
+        """Particle i is awake at time t: stamp the 3 x 3 cells around its home cell in its cell
+        layer (x and y); :meth:`quiet` reads the layers above and below (z)."""
+        h = self.home[i]
+        cx = h % self.nc[0]
+        cy = (h // self.nc[0]) % self.nc[1]
+        base = h - cy * self.nc[0] - cx
+        for dy in ti.static(range(-1, 2)):
+            row = base + self.shifted(cy, dy, 1) * self.nc[0]
+            for dx in ti.static(range(-1, 2)):
+                self.cell_stamp[row + self.shifted(cx, dx, 0)] = t
+
+    @ti.func
+    def quiet(self, i, since):
+        """No particle within the 27 cells around i's home cell was stamped after ``since``: every
+        partner in i's row (all found in those cells at the last build) was at rest then."""
+        h = self.home[i]
+        layer = self.nc[0] * self.nc[1]
+        cz = h // layer
+        last = self.cell_stamp[h]
+        for dz in ti.static((-1, 1)):
+            last = ti.max(last, self.cell_stamp[h + (self.shifted(cz, dz, 2) - cz) * layer])
+        return last <= since
+
     def build(self, n: int, x, radius, skin: float, by_cell: bool = True) -> int:
         """Fill ``nb_new``/``count_new`` for the first n particles from positions x. Returns
         OVERFLOW or 0. Slab list: also sorts the particles by slab at x (:meth:`sort_slabs`)
@@ -351,24 +426,12 @@ class NeighborList:
             ci = self.cell_coords(xi)
             cnt = 0
             cnt_far = 0
-            lo_off = ti.Vector([-1, -1, -1])
-            hi_off = ti.Vector([1, 1, 1])
-            for a in ti.static(range(3)):
-                if ti.static(self.periodic[a] and self.nc[a] < 3):
-                    lo_off[a] = 0
-                    hi_off[a] = self.nc[a] - 1
+            lo_off, hi_off = self.stencil()
             for dz in range(lo_off[2], hi_off[2] + 1):
                 for dy in range(lo_off[1], hi_off[1] + 1):
                     for dx in range(lo_off[0], hi_off[0] + 1):
-                        cc = ci + ti.Vector([dx, dy, dz])
-                        inside = True
-                        for a in ti.static(range(3)):
-                            if ti.static(self.periodic[a]):
-                                cc[a] = (cc[a] + self.nc[a]) % self.nc[a]
-                            elif cc[a] < 0 or cc[a] >= self.nc[a]:
-                                inside = False
+                        inside, c = self.neighbor_cell(ci, dx, dy, dz)
                         if inside:
-                            c = self.cell_index(cc)
                             for p in range(self.cell_start[c], self.cell_start[c + 1]):
                                 j = self.sorted_ids[p]
                                 take = j != i

@@ -46,7 +46,8 @@ class PairLists:
         self._perm_state = ([(f, self.tmp_v) for f in (st.x, st.x_ref, st.v, st.vp, st.w, st.f, st.t)]
                             + [(f, self.tmp_r) for f in (st.radius, st.mass, st.inv_inertia)]
                             + [(f, self.tmp_i) for f in [st.mat, st.order]
-                               + ([st.asleep, st.calm] if sw.sleep else [])]
+                               + ([st.asleep, st.calm] if sw.sleep else [])
+                               + ([st.nl.home] if st.nl.stamps else [])]
                             + ([(st.slept_at, self.tmp_r)] if sw.sleep else []))
         self._perm_rows = [(st.xi, st.xi_tmp)] + ([(st.mr, st.mr_tmp)] if sw.epsd else [])
         self._perm_walls = [(st.xi_w, self.xi_w_tmp)] + ([(st.mr_w, self.mr_w_tmp)] if sw.epsd else [])
@@ -107,6 +108,8 @@ class PairLists:
                     self.st.mr[i, k] = self.st.mr_tmp[i, k]
             self.st.nl.count[i] = new
             self.st.x_ref[i] = self.st.x[i]
+            if ti.static(self.st.nl.stamps):
+                self.st.nl.set_home(i)
 
     # ------------------------------------------------------------------ memory order
     def reorder(self, n: int):

@@ -109,7 +109,7 @@ class StepBody:
         """The rows of slab s in the slab order (the parallel loop over slabs of the per-loop
         driver; the same order as :meth:`slab_pass`'s, so the same sums)."""
         for p in range(self.st.nl.slab_start[s], self.st.nl.slab_start[s + 1]):
-            self.contact.particle_forces(self.st.nl.slab_ids[p], t, dt, hist_dt)
+            self.contact.row(self.st.nl.slab_ids[p], t, dt, hist_dt)
 
     @ti.func
     def settle_slab(self, q, fuse, dt_drift, t, code, max_d2):
@@ -154,7 +154,7 @@ class StepBody:
             for s in range(lo, hi):
                 t_lo, t_hi = self.st.nl.tile(s, b)
                 for p in range(t_lo, t_hi):
-                    self.contact.particle_forces(self.st.nl.slab_ids[p], t, dt, hist_dt)
+                    self.contact.row(self.st.nl.slab_ids[p], t, dt, hist_dt)
                 if s > lo:
                     b_lo, b_hi = self.st.nl.tile_body(s, b)
                     code, max_d2 = self.settle_places(b_lo, b_hi, fuse, dt_drift, t, code, max_d2)

@@ -66,6 +66,8 @@ XDIST_GROUPS = {
     "test_benchmarks.py::test_throughput_tiny": "500-sphere bed",
     "test_benchmarks.py::test_stress_tiny": "500-sphere bed",
     "test_benchmarks.py::test_cutoffs_tiny": "500-sphere bed",
+    "test_benchmarks.py::test_sleep_tiny": "tiny spreads",
+    "test_benchmarks.py::test_knobs_tiny": "tiny spreads",
 }
 
 

@@ -241,3 +241,44 @@ def test_a_woken_pile_keeps_its_springs(table1, pair_list, kw):
 
 
 _PILE_BITS: dict = {}
+
+
+def _sleeping_layer(powder, steel, pair_list, sleep, **kw):
+    """A 6 x 6 square layer of spheres (spacing 2.2 R, not touching) resting on the platform."""
+    model = model_for(powder, steel)
+    m = powder.density * 4 / 3 * math.pi * R**3
+    e_star, _ = effective_moduli(powder, steel)
+    z0 = R - settle_overlap(e_star, R, m)
+    sim = td.Simulation(domain=td.Box(lo=(-8 * R, -8 * R, 0), hi=(8 * R, 8 * R, 20 * R)), model=model,
+                        backup_interval=0, sleep=sleep, pair_list=pair_list, **kw)
+    sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
+    s = 2.2 * R
+    sim.add_particles(position=[[(i - 2.5) * s, (j - 2.5) * s, z0] for i in range(6) for j in range(6)],
+                      radius=R, material=powder)
+    return sim, z0, s
+
+
+@pytest.mark.parametrize("pair_list,cpu_serial", [("colored", None), ("colored", False), ("half", None)])
+def test_spheres_dropped_on_a_sleeping_layer_land_on_it(table1, pair_list, cpu_serial):
+    """A sleeper's row is skipped while no particle near it is awake (NeighborList.quiet). Nine
+    spheres falling into the pockets of a layer that fell asleep long before must still meet it:
+    the pairs sit in the sleepers' rows (lower slots in the half list), so only a sleeper's row
+    that runs once a falling sphere is near can stop them. Skipping every sleeping row lets them
+    fall through to the platform."""
+    powder, steel = table1
+    sim, z0, s = _sleeping_layer(powder, steel, pair_list, Sleep(speed=1e-4, steps=500), cpu_serial=cpu_serial)
+    v_drop = 0.05
+    gap = v_drop * 2500 * sim.dt  # arrives after ~2500 steps, long after the layer fell asleep
+    dz = math.sqrt((2 * R) ** 2 - 2 * (s / 2) ** 2)  # touching the 4 spheres below
+    pockets = [((i - 2.5 + 0.5) * s, (j - 2.5 + 0.5) * s) for i in (0, 2, 4) for j in (0, 2, 4)]
+    sim.add_particles(position=[[x, y, z0 + dz + gap] for x, y in pockets], radius=R, material=powder,
+                      velocity=[[0, 0, -v_drop]] * 9)
+    asleep = []
+    sim.run(steps=2000, callback=lambda q: asleep.append(q.n_asleep()), callback_interval=100)
+    assert asleep[-1] == 36  # the layer sleeps, the falling spheres are awake
+    ck = sim.checkpoint()
+    owned = sum(int(np.isin(np.arange(36, 45), ck["nb"][j, :ck["nb_count"][j]]).sum()) for j in range(36))
+    assert owned > 0  # pairs of the falling spheres in sleepers' rows
+    sim.run(steps=3000)
+    z = sim.state()["position"][36:, 2]
+    assert z.min() > z0 + R, z  # they rest on the layer (z0 + 1.26 R; through it: z ~ R)
