@@ -5,18 +5,23 @@ cohesion x ``--vdw-scale`` as in the spreading case) runs in three arms, each ``
 warm-up, in alternating ``--rounds``:
 
 * ``off``: sleeping compiled out;
-* ``awake``: sleeping compiled in, nobody sleeps (a sleep speed of 1e-12 m/s): the bookkeeping's cost
-  to awake particles (each stamps its cells, :meth:`NeighborList.stamp`);
+* ``awake``: sleeping compiled in, nobody sleeps (a sleep speed of 1e-12 m/s): what the sleep checks
+  cost the awake (the awake counts of the cells change only when a particle falls asleep or wakes);
 * ``asleep``: every sphere asleep (a sleep speed of 5 cm/s for 50 steps puts the resting bed to sleep in
   the warm-up; nothing moves, so no list is rebuilt). A sleeper whose neighbourhood is at rest skips its
-  list row and walls and is not integrated: what remains is its sleep checks and a look at three cell stamps.
+  list row and walls and is not integrated: what remains is its sleep checks and a look at three cell counts.
 
 Reported: ns per particle-step (median over rounds) and the ratios asleep / awake (target <= 0.1) and
 awake / off. ``--serial``: one thread (``cpu_serial``); otherwise the CPU team on every thread.
+
+``--spread-checkpoint RUN``: instead of the bed, the state in the checkpoint of a ``taichi-dem spread`` run
+folder RUN (say, mid-pass), ``--steps`` steps from it in two arms: ``on`` (sleeping as the run has it)
+and ``off`` (``sleep_speed_mm_s = 0``); reported are particle-steps/s, spheres asleep and list rebuilds.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -32,7 +37,9 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--rounds", type=int, default=3, help="alternating rounds of the three arms")
     p.add_argument("--vdw-scale", type=float, default=0.007, help="vdW (Hamaker) scale, as the spreading case")
     p.add_argument("--serial", action="store_true", help="one thread (cpu_serial) instead of the CPU team")
-    p.add_argument("--scale", type=float, default=1.0, help="settling scale of the bed (< 1: a quick, test-only bed)")
+    p.add_argument("--settle-scale", type=float, default=1.0, help="settling scale (< 1: a quick, test-only bed)")
+    p.add_argument("--spread-checkpoint", default=None, metavar="RUN",
+                   help="time sleeping on and off from the checkpoint of this spreading run folder instead")
     p.add_argument("--out", default=None)
     p.add_argument("--record", action="store_true", help="write the section of RESULTS.md")
     p.add_argument("--results", default=None)
@@ -68,12 +75,54 @@ def time_arm(arm: str, positions, args) -> dict:
     return row
 
 
+def time_spread_arm(arm: str, run_dir: str, steps: int) -> dict:
+    """``steps`` steps of a spreading run from its checkpoint, sleeping on (as configured) or off."""
+    from taichi_dem import io
+    from taichi_dem.scenes import spread_run
+    from taichi_dem.scenes.spreading import Layout, SpreadConfig
+
+    cfg = spread_run.load_config(os.path.join(run_dir, "config.toml"))
+    if arm == "off":
+        cfg["sleep_speed_mm_s"] = 0.0
+    c = SpreadConfig(**cfg)
+    ck = io.load_npz(os.path.join(run_dir, "checkpoint.npz"))
+    sim, roller, _ = spread_run.make_sim(c, Layout.of(c), ck["meta"]["layer"], ck, 0.0, failure_dir=run_dir)
+    spread_run._set_roller(sim, roller, ck["roller"])
+    sim.restore(ck)
+    sim.run(steps=200)  # compile and warm up
+    r0 = sim.n_rebuilds
+    t0 = time.perf_counter()
+    sim.run(steps=steps)
+    wall = time.perf_counter() - t0
+    row = dict(arm=arm, n=sim.n_particles, mps=sim.n_particles * steps / wall / 1e6, asleep=sim.n_asleep(),
+               rebuilds=sim.n_rebuilds - r0)
+    sim.close()
+    return row
+
+
+def run_spread_arms(args, argv) -> int:
+    common.init_taichi("cpu")
+    rows = []
+    for r in range(args.rounds):
+        for arm in ("on", "off"):
+            row = dict(round=r + 1, **time_spread_arm(arm, args.spread_checkpoint, args.steps))
+            rows.append(row)
+            print(f"round {r + 1}: sleeping {arm:3s} {row['mps']:.2f} M particle-steps/s ({row['asleep']} of "
+                  f"{row['n']} asleep, {row['rebuilds']} rebuilds)", flush=True)
+    common.write_csv(common.out_dir(args.out) / "rest_spread.csv", rows)
+    med = {a: statistics.median(x["mps"] for x in rows if x["arm"] == a) for a in ("on", "off")}
+    print(f"median: on {med['on']:.2f}, off {med['off']:.2f} M particle-steps/s, on / off {med['on'] / med['off']:.3f}")
+    return 0
+
+
 def run(args, argv=None) -> int:
     from benchmarks import bed
 
+    if args.spread_checkpoint:
+        return run_spread_arms(args, argv)
     common.init_taichi("cpu")
     out = common.out_dir(args.out)
-    positions, by = bed.settled_bed(args.n, out=out, scale=args.scale)
+    positions, by = bed.settled_bed(args.n, out=out, scale=args.settle_scale)
     rows = []
     for r in range(args.rounds):
         for arm in ARMS:

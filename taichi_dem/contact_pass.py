@@ -91,14 +91,13 @@ class ContactPass:
     def row(self, i, t, dt, hist_dt):
         """Particle i's list row and walls, unless it sleeps with the gather (then it keeps the
         force it fell asleep with); the half lists visit a sleeper's row for its awake partners,
-        and skip it when no particle near it was awake at the last drift (:meth:`NeighborList.quiet`;
-        a pass that does not advance the history, after a start or a restore, visits every row)."""
+        and skip it when no particle near it is awake (:meth:`NeighborList.quiet`; a pass that does
+        not advance the history, after a start or a restore, visits every row)."""
         if ti.static(self.sw.sleep and not self.sw.half):
             if self.st.asleep[i] == 0 or self.st.asleep[i] == 3:  # 1, 2: asleep when the pass began
                 self.particle_forces(i, t, dt, hist_dt)
         elif ti.static(self.sw.sleep):
-            if (self.st.asleep[i] == 0 or hist_dt == 0.0
-                    or not self.st.nl.quiet(i, t - 1.5 * ti.cast(dt, ti.f64))):  # stamps of the last drift: t - dt
+            if self.st.asleep[i] == 0 or hist_dt == 0.0 or not self.st.nl.quiet(i):
                 self.particle_forces(i, t, dt, hist_dt)
         else:
             self.particle_forces(i, t, dt, hist_dt)

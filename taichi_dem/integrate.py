@@ -88,6 +88,8 @@ class Integrator:
             if self.st.asleep[i] == 2:  # woken: integrate from rest, springs as they are
                 self.st.asleep[i] = 0
                 self.st.calm[i] = 0
+                if ti.static(self.st.nl.awake_counts):
+                    self.st.nl.mark(i, 1)
                 if ti.static(self.sw.half):  # its force of the last pass is partial (sleepers skip
                     moving = False  # their walls and sleeping partners): at rest until a full one
                 else:  # its own copies of the pair springs froze meanwhile
@@ -97,9 +99,6 @@ class Integrator:
                     self.st.f[i] = ti.Vector.zero(self.sw.real, 3)
                     self.st.t[i] = ti.Vector.zero(self.sw.real, 3)
                 moving = False
-            if ti.static(self.st.nl.stamps):
-                if self.st.asleep[i] != 1:  # awake in the coming pass
-                    self.st.nl.stamp(i, t)
         if moving:
             a = self.st.f[i] / self.st.mass[i] + g
             v = self.st.v[i] + k * a
@@ -167,6 +166,8 @@ class Integrator:
             if self.st.calm[i] >= self.pr.calm_steps:
                 self.st.asleep[i] = 1
                 self.st.slept_at[i] = t
+                if ti.static(self.st.nl.awake_counts):
+                    self.st.nl.mark(i, -1)
                 v = ti.zero(v)
                 w = ti.zero(w)
         else:

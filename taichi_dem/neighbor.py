@@ -49,14 +49,14 @@ class NeighborList:
     def __init__(self, capacity: int, max_neighbors: int, lo, hi, periodic, cell_size: float,
                  contact_extra: float = 0.0, far_range: float = 0.0, max_far: int = 0,
                  half: bool = False, colored: bool = False, row_fields=(), row_fields_new=(),
-                 stamps: bool = False):
+                 awake_counts: bool = False):
         """``contact_extra``: gap added to r_i + r_j + skin (the vdW cutoff); ``far_range`` > 0 also
         builds a second, history-free list of all j with |x_j - x_i| < far_range (charges).
         ``colored`` (with ``half``): also group the particles in slabs for the slab list's force loop.
         ``row_fields`` / ``row_fields_new``: unplaced (capacity, K) fields that go with the list's
         slots (the contact history), placed beside ``nb`` / ``nb_new`` so an entry's partner id
-        and history share a cache line. ``stamps``: keep each particle's cell at the last build
-        (``home``) and a time stamp per cell (:meth:`stamp`, :meth:`quiet`), for sleeping."""
+        and history share a cache line. ``awake_counts``: keep each particle's cell at the last
+        build (``home``) and how many awake particles each cell has near it (:meth:`quiet`), for sleeping."""
         self.capacity = int(capacity)
         self.light = serial_light(self.capacity)  # serialize the light loops (SERIAL_LIGHT_BELOW)
         self.K = int(max_neighbors)
@@ -94,10 +94,11 @@ class NeighborList:
             self._init_slabs()
         self.overflow_particle = ti.field(ti.i32, shape=())
         self.overflow_count = ti.field(ti.i32, shape=())
-        self.stamps = bool(stamps)
-        if self.stamps:
+        self.awake_counts = bool(awake_counts)
+        if self.awake_counts:
             self.home = ti.field(ti.i32, shape=self.capacity)  # cell at the last build (set_home)
-            self.cell_stamp = ti.field(ti.f64, shape=self.n_cells)  # last time an awake particle was there
+            # awake particles whose home is this cell or one of its 8 neighbours in x and y
+            self.awake_near = ti.field(ti.i32, shape=self.n_cells)
 
     def _init_slabs(self):
         """Slabs across the axis with the most cells, one cell (the list range) thick, so every
@@ -335,7 +336,10 @@ class NeighborList:
                 inside = False
         return inside, self.cell_index(cc)
 
-    # ------------------------------------------------------------------ stamps (sleeping)
+    # ------------------------------------------------------------------ awake counts (sleeping)
+    # A particle is counted awake (asleep == 0) from its list build or its wake to the drift at
+    # which it falls asleep; the counts change only then (mark), so awake particles pay nothing per
+    # step. Each is counted in the 3 x 3 cells (x, y) around its home; quiet reads 3 cells (z).
     @ti.func
     def set_home(self, i):
         """Particle i's cell at this build (call once the build stands, before renumbering)."""
@@ -344,7 +348,7 @@ class NeighborList:
     @ti.func
     def shifted(self, c, d: ti.template(), a: ti.template()):
         """Cell coordinate c + d along axis a: wrapped on a periodic axis, clamped at a closed side
-        (there the edge cell stands for the missing one: visited twice, harmless for stamps)."""
+        (there the edge cell stands for the missing one, counted twice: harmless for a test of zero)."""
         s = c + d
         if ti.static(self.periodic[a]):
             if s < 0:
@@ -356,9 +360,8 @@ class NeighborList:
         return s
 
     @ti.func
-    def stamp(self, i, t):
-        """Particle i is awake at time t: stamp the 3 x 3 cells around its home cell in its cell
-        layer (x and y); :meth:`quiet` reads the layers above and below (z)."""
+    def mark(self, i, delta):
+        """Particle i woke (delta 1) or fell asleep (-1): count it in the 3 x 3 cells (x, y) around its home."""
         h = self.home[i]
         cx = h % self.nc[0]
         cy = (h // self.nc[0]) % self.nc[1]
@@ -366,19 +369,31 @@ class NeighborList:
         for dy in ti.static(range(-1, 2)):
             row = base + self.shifted(cy, dy, 1) * self.nc[0]
             for dx in ti.static(range(-1, 2)):
-                self.cell_stamp[row + self.shifted(cx, dx, 0)] = t
+                ti.atomic_add(self.awake_near[row + self.shifted(cx, dx, 0)], delta)
+
+    @ti.kernel
+    def count_awake(self, n: ti.i32, asleep: ti.template()):
+        """Recount after a list build (homes changed): every particle with asleep == 0. One thread:
+        plain adds, no contended atomics."""
+        ti.loop_config(serialize=self.light_cells)
+        for c in range(self.n_cells):
+            self.awake_near[c] = 0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            if asleep[i] == 0:
+                self.mark(i, 1)
 
     @ti.func
-    def quiet(self, i, since):
-        """No particle within the 27 cells around i's home cell was stamped after ``since``: every
-        partner in i's row (all found in those cells at the last build) was at rest then."""
+    def quiet(self, i):
+        """No awake particle has its home within the 27 cells around i's home: every partner in i's
+        row (all found in those cells at the last build) sleeps."""
         h = self.home[i]
         layer = self.nc[0] * self.nc[1]
         cz = h // layer
-        last = self.cell_stamp[h]
+        near = self.awake_near[h]
         for dz in ti.static((-1, 1)):
-            last = ti.max(last, self.cell_stamp[h + (self.shifted(cz, dz, 2) - cz) * layer])
-        return last <= since
+            near += self.awake_near[h + (self.shifted(cz, dz, 2) - cz) * layer]
+        return near == 0
 
     def build(self, n: int, x, radius, skin: float, by_cell: bool = True) -> int:
         """Fill ``nb_new``/``count_new`` for the first n particles from positions x. Returns

@@ -47,7 +47,7 @@ class PairLists:
                             + [(f, self.tmp_r) for f in (st.radius, st.mass, st.inv_inertia)]
                             + [(f, self.tmp_i) for f in [st.mat, st.order]
                                + ([st.asleep, st.calm] if sw.sleep else [])
-                               + ([st.nl.home] if st.nl.stamps else [])]
+                               + ([st.nl.home] if st.nl.awake_counts else [])]
                             + ([(st.slept_at, self.tmp_r)] if sw.sleep else []))
         self._perm_rows = [(st.xi, st.xi_tmp)] + ([(st.mr, st.mr_tmp)] if sw.epsd else [])
         self._perm_walls = [(st.xi_w, self.xi_w_tmp)] + ([(st.mr_w, self.mr_w_tmp)] if sw.epsd else [])
@@ -57,6 +57,8 @@ class PairLists:
         if code == 0:
             self.remap_history(n)  # x_ref = x: the build's slab order stands
             self.reorder(n)
+            if self.st.nl.awake_counts:
+                self.st.nl.count_awake(n, self.st.asleep)
         else:  # the old rows stay: so does their slab order
             self.sort_slabs(n)
         return code
@@ -108,7 +110,7 @@ class PairLists:
                     self.st.mr[i, k] = self.st.mr_tmp[i, k]
             self.st.nl.count[i] = new
             self.st.x_ref[i] = self.st.x[i]
-            if ti.static(self.st.nl.stamps):
+            if ti.static(self.st.nl.awake_counts):
                 self.st.nl.set_home(i)
 
     # ------------------------------------------------------------------ memory order

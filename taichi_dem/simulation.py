@@ -727,6 +727,8 @@ class Simulation:
             ck.update(mr=user(e.st.mr), mr_w=user(e.st.mr_w))
         if e.sw.sleep:
             ck.update(asleep=user(e.st.asleep), calm=user(e.st.calm), slept_at=user(e.st.slept_at))
+        if e.st.nl.awake_counts:  # each particle's cell at the last build, which the rows were searched from
+            ck.update(home=user(e.st.nl.home))
         return ck
 
     def _restore_history(self, ck):
@@ -768,6 +770,8 @@ class Simulation:
             put(e.st.calm, ck["calm"], ())
             if "slept_at" in ck:
                 put(e.st.slept_at, ck["slept_at"], ())
+        if e.st.nl.awake_counts and "home" in ck:
+            put(e.st.nl.home, ck["home"], ())
         put(e.st.f, ck["force_raw"], (3,))
         put(e.st.t, ck["torque_raw"], (3,))
         put(e.st.v, ck["velocity_raw"], (3,))
@@ -781,6 +785,11 @@ class Simulation:
         # goes with each pair; the restored forces stand)
         if e.sw.slabs and e.backward_pairs(n) > 0:
             self._rebuild(int(ck["step"]))
+        elif e.st.nl.awake_counts:  # the awake counts of the cells (NeighborList.quiet): recount,
+            if "home" in ck:  # or, from a checkpoint without the rows' cells, rebuild the list
+                e.st.nl.count_awake(n, e.st.asleep)
+            else:
+                self._rebuild(int(ck["step"]))
         self._forces_valid = True
         self._kicked = bool(ck.get("kicked", True))
 

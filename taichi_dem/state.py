@@ -194,7 +194,7 @@ class DeviceState:
         self.nl = NeighborList(cap, self.K, domain.lo, domain.hi, domain.periodic, geom.cell_size,
                                contact_extra=geom.contact_extra, far_range=geom.far_range,
                                max_far=geom.max_far, half=sw.half, colored=sw.slabs,
-                               row_fields=rows, row_fields_new=rows_new, stamps=sw.sleep and sw.half)
+                               row_fields=rows, row_fields_new=rows_new, awake_counts=sw.sleep and sw.half)
         # -- slot -> Simulation index; the first failing slot of a step (NAN / LEFT_DOMAIN)
         self.order = ti.field(ti.i32, cap)
         self.bad_particle = ti.field(ti.i32, shape=())
