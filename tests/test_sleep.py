@@ -13,16 +13,25 @@ from helpers import model_for, settle_overlap
 R = 25e-6
 
 
-def resting_pair_sim(powder, steel, sleep, pair_list="full", **kw):
-    model = model_for(powder, steel)
+def resting_z(powder, steel):
+    """Height of a sphere's centre resting on the platform under its weight."""
     m = powder.density * 4 / 3 * math.pi * R**3
     e_star, _ = effective_moduli(powder, steel)
-    z0 = R - settle_overlap(e_star, R, m)
-    sim = td.Simulation(domain=td.Box(lo=(-6 * R, -6 * R, 0), hi=(60 * R, 6 * R, 40 * R)), model=model,
+    return R - settle_overlap(e_star, R, m)
+
+
+def resting_sim(powder, steel, sleep, pair_list, xy, lo=(-6 * R, -6 * R, 0), hi=(60 * R, 6 * R, 40 * R), **kw):
+    """Spheres at the (x, y) points ``xy`` resting on the platform z = 0."""
+    sim = td.Simulation(domain=td.Box(lo=lo, hi=hi), model=model_for(powder, steel),
                         backup_interval=0, sleep=sleep, pair_list=pair_list, **kw)
     sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
-    sim.add_particles(position=[[0, 0, z0]], radius=R, material=powder)
+    z0 = resting_z(powder, steel)
+    sim.add_particles(position=[[x, y, z0] for x, y in xy], radius=R, material=powder)
     return sim
+
+
+def resting_pair_sim(powder, steel, sleep, pair_list="full", **kw):
+    return resting_sim(powder, steel, sleep, pair_list, [(0.0, 0.0)], **kw)
 
 
 def test_resting_sphere_sleeps_and_is_woken_by_an_impact(table1):
@@ -245,17 +254,10 @@ _PILE_BITS: dict = {}
 
 def _sleeping_layer(powder, steel, pair_list, sleep, **kw):
     """A 6 x 6 square layer of spheres (spacing 2.2 R, not touching) resting on the platform."""
-    model = model_for(powder, steel)
-    m = powder.density * 4 / 3 * math.pi * R**3
-    e_star, _ = effective_moduli(powder, steel)
-    z0 = R - settle_overlap(e_star, R, m)
-    sim = td.Simulation(domain=td.Box(lo=(-8 * R, -8 * R, 0), hi=(8 * R, 8 * R, 20 * R)), model=model,
-                        backup_interval=0, sleep=sleep, pair_list=pair_list, **kw)
-    sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
     s = 2.2 * R
-    sim.add_particles(position=[[(i - 2.5) * s, (j - 2.5) * s, z0] for i in range(6) for j in range(6)],
-                      radius=R, material=powder)
-    return sim, z0, s
+    xy = [((i - 2.5) * s, (j - 2.5) * s) for i in range(6) for j in range(6)]
+    sim = resting_sim(powder, steel, sleep, pair_list, xy, lo=(-8 * R, -8 * R, 0), hi=(8 * R, 8 * R, 20 * R), **kw)
+    return sim, resting_z(powder, steel), s
 
 
 @pytest.mark.parametrize("pair_list,cpu_serial", [("colored", None), ("colored", False), ("half", None)])
