@@ -12,6 +12,7 @@ _LAZY = {
     "ContactModel": "taichi_dem.contact",
     "Simulation": "taichi_dem.simulation",
     "Sleep": "taichi_dem.simulation",
+    "SlabEwald": "taichi_dem.longrange",
     "Box": "taichi_dem.domain",
     "Plane": "taichi_dem.walls",
     "Roller": "taichi_dem.walls",

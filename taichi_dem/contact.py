@@ -29,6 +29,7 @@ from functools import lru_cache
 import numpy as np
 
 from .errors import plain
+from .longrange import SlabEwald
 from .materials import Material, effective_moduli
 
 NONE, CONSTANT_TORQUE, EPSD = 0, 1, 2
@@ -142,16 +143,20 @@ class ContactModel:
       vdw_min_separation  Z0 (m), the gap at which the vdW force saturates (default 0.4 nm);
       vdw_cutoff          gap beyond which the vdW force is zero (m; default: see cohesion.py);
       vdw_scale           multiplies the Hamaker force (asperity/roughness reduction, default 1).
-    Charge option (used only when some particle carries charge):
+    Charge options (used only when some particle carries charge):
       coulomb_cutoff      centre distance beyond which charges do not interact (m;
-                          default 3 × the largest particle diameter, COULOMB_CUTOFF_DIAMETERS).
+                          default 3 × the largest particle diameter, COULOMB_CUTOFF_DIAMETERS);
+      long_range          None (eq. 13-14 within the cutoff), or a
+                          :class:`~taichi_dem.longrange.SlabEwald`: every pair and every periodic copy
+                          in x and y, and a conducting z-normal floor as a grounded platform whose
+                          images act on all charges (:mod:`taichi_dem.longrange`).
     """
 
     def __init__(self, rolling: str = "constant_torque", damping: str = "restitution",
                  tangential: str = "mindlin", normal: str = "hertz",
                  rolling_damping: float = 0.3,
                  vdw_min_separation: float = 4e-10, vdw_cutoff: float | None = None,
-                 vdw_scale: float = 1.0, coulomb_cutoff: float | None = None):
+                 vdw_scale: float = 1.0, coulomb_cutoff: float | None = None, long_range=None):
         if rolling not in ROLLING:
             raise ValueError(f"ContactModel: rolling must be one of {sorted(ROLLING)}, got {plain(rolling)!r}")
         if damping not in DAMPING:
@@ -182,6 +187,10 @@ class ContactModel:
         self.vdw_cutoff = vdw_cutoff
         self.vdw_scale = float(vdw_scale)
         self.coulomb_cutoff = coulomb_cutoff
+        if long_range is not None and not isinstance(long_range, SlabEwald):
+            raise ValueError("ContactModel: long_range must be None or a taichi_dem.SlabEwald, "
+                             f"got {type(long_range).__name__}")
+        self.long_range = long_range
         self.materials: list[Material] = []
         self._pairs: dict[tuple[int, int], dict] = {}
 

@@ -260,6 +260,8 @@ class ContactPass:
                     force += fq
                     if ti.static(self.sw.half):
                         self.push_force(j, self.side_of(j, s_i), -fq)
+        if ti.static(self.sw.far_field):
+            force += self.st.f_q[i]  # eq. 13 over all pairs and copies, the platform's images (host)
         # walls: not for a sleeper of the half lists (its force is not used: woken, it rests a pass)
         if not i_asleep:
             for w in ti.static(range(self.sw.n_walls)):
@@ -272,7 +274,7 @@ class ContactPass:
                     f_coh_w = vdw_force(self.pr.pair["hamaker"][mi, self.pr.w_mat[w]], ri, -delta, self.pr.vdw_z0,
                                         self.pr.vdw_cutoff, self.pr.vdw_scale)
                     force += f_coh_w * ti.cast(nw, self.sw.real)  # eq. 12
-                if ti.static(self.sw.coulomb and self.sw.wall_conducting[w]):
+                if ti.static((self.sw.coulomb or self.sw.far_field) and self.sw.wall_conducting[w]):
                     if h < self.pr.coulomb_cutoff:
                         force += (image_force(self.st.charge[i], ti.cast(h, self.sw.real), ri)  # eq. 14
                                   * ti.cast(nw, self.sw.real))

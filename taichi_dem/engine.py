@@ -23,6 +23,7 @@ state's names are the engine's, for scripts written against one object).
 import taichi as ti
 
 from .contact_pass import ContactPass
+from .coulomb_near import NearCoulomb
 from .drivers import MAX_FUSED, OneThread, PerLoop, Team, TeamTimeout  # noqa: F401
 from .integrate import Integrator
 from .neighbor import on_cpu
@@ -47,6 +48,7 @@ class Engine:
         self.integrator = Integrator(st, pr, sw)
         self.lists = PairLists(st, pr, sw)
         self.body = StepBody(st, pr, sw, self.contact, self.integrator)
+        self.near = NearCoulomb(st, sw) if sw.far_field else None  # long-range charges: the near part
         self.one_thread = OneThread(self.body)
         self.per_loop = PerLoop(self.body)
         cpu = on_cpu()

@@ -32,6 +32,7 @@ from .domain import Box
 from .drivers import MAX_FUSED, TeamTimeout
 from .engine import Engine
 from .errors import SimulationError, plain
+from .longrange import far_forces
 from .materials import Material, rayleigh_time
 from .neighbor import on_cpu
 from .state import DeviceState, ListGeometry, Params, Switches
@@ -236,6 +237,7 @@ class Simulation:
         self._kicked = False  # device velocities are half-step values once the first half kick ran
         self._forces_valid = False
         self._backup = None
+        self._far_force = None  # the last long-range Coulomb forces handed to the device (N, 3)
         self.n_rebuilds = 0
         self.wall_time = 0.0
 
@@ -359,12 +361,70 @@ class Simulation:
 
     def coulomb_cutoff(self) -> float:
         """Centre distance (m) beyond which charges do not interact; 0 when no particle is charged.
-        Default (``ContactModel(coulomb_cutoff=None)``): ``COULOMB_CUTOFF_DIAMETERS`` × d_max."""
+        Default (``ContactModel(coulomb_cutoff=None)``): ``COULOMB_CUTOFF_DIAMETERS`` × d_max. With
+        ``ContactModel(long_range=...)`` every pair interacts; this is then the reach of eq. 14 on the
+        conducting walls other than the platform (the long-range sum's near cutoff)."""
         if self.n_particles == 0 or not np.any(self._host["charge"] != 0):
             return 0.0
+        if self._long_range() is not None:
+            return self._far_parameters()["cutoff"]
         if self.model.coulomb_cutoff is not None:
             return float(self.model.coulomb_cutoff)
         return COULOMB_CUTOFF_DIAMETERS * 2.0 * float(self._host["radius"].max())
+
+    def _long_range(self):
+        """The model's :class:`~taichi_dem.longrange.SlabEwald` if some particle is charged, else None."""
+        if self.model.long_range is None or self.n_particles == 0 or not np.any(self._host["charge"] != 0):
+            return None
+        return self.model.long_range
+
+    def _far_parameters(self) -> dict:
+        return self.model.long_range.parameters(2.0 * float(self._host["radius"].max()))
+
+    def platform(self) -> int | None:
+        """Index (in add order) of the grounded platform of the long-range charges: the lowest
+        conducting plane whose normal is +z; None if there is none."""
+        best = None
+        for k, w in enumerate(self.walls):
+            if (getattr(w, "kind", None) == 0 and w.conducting and np.allclose(w.normal, (0.0, 0.0, 1.0))
+                    and not np.any(w.velocity != 0.0)):
+                if best is None or w.point[2] < self.walls[best].point[2]:
+                    best = k
+        return best
+
+    def _check_long_range(self):
+        per = self.domain.periodic
+        if not (per[0] and per[1]) or per[2]:
+            raise ValueError("ContactModel(long_range=SlabEwald(...)): the box must be periodic in x and y and "
+                             f"closed in z (a layer over a platform), got periodic={per}")
+        half = 0.5 * min(self.domain.size[0], self.domain.size[1])
+        cut = self._far_parameters()["cutoff"]
+        if cut >= half:
+            raise ValueError(f"SlabEwald.cutoff_diameters: the near cutoff {cut:.4g} m must be < half the smaller "
+                             f"lateral box length, {half:.4g} m (a wider box or fewer diameters)")
+
+    def _refresh_far(self):
+        """Evaluate the long-range Coulomb forces (:func:`~taichi_dem.longrange.slab_forces`) at the
+        device's positions and hand them to the device (slots are the particles' indices: no
+        renumbering with charges)."""
+        e, n = self._engine, self.n_particles
+        k = self.platform()
+        floor = None if k is None else float(self.walls[k].point[2])
+        par = self._far_parameters()
+        f = far_forces(e.st.x.to_numpy()[:n], self._host["charge"], self.domain.lo, self.domain.hi, floor=floor,
+                       alpha=par["alpha"], spacing=par["spacing"], gap=par["gap"])
+        e.st.f_far.from_numpy(self._padded(f))
+        e.near.evaluate(n, par["alpha"], par["cutoff"], 0.0 if floor is None else floor, int(floor is not None))
+        self._far_force = e.st.f_q.to_numpy()[:n].astype(float)
+
+    def _put_far(self, f):
+        self._engine.st.f_q.from_numpy(self._padded(f))
+        self._far_force = np.asarray(f, dtype=float)
+
+    def _padded(self, a):
+        out = np.zeros((self._engine.st.capacity,) + a.shape[1:], dtype=self._np_real)
+        out[:len(a)] = a
+        return out
 
     def _radii(self):
         """(r_min, r_max) the lists are sized for: ``radius_range`` if given, else the particles'."""
@@ -398,14 +458,18 @@ class Simulation:
         cap = max(self.n_particles, self._capacity_user or 0)
         packed = [w.packed(t0) for w, t0 in zip(self.walls, self._wall_t0)]
         qc = self.coulomb_cutoff()
+        far = self._long_range() is not None
+        if far:
+            self._check_long_range()
         k_far = 0
         if qc > 0:
             r_min = self._radii()[0]
             k_far = self._max_far_user or min(2048, int(0.74 * ((qc + skin) / r_min) ** 3) + 16)
         vdw = self.vdw_cutoff()
         sw = Switches.of(self.model, self.domain, self.walls, self.real, self.pair_list_used(),
-                         sleep=self.sleep is not None, vdw=vdw > 0.0, coulomb=qc > 0.0, reorder=self.reorder,
-                         one_material=_only(self._host["material"][:self.n_particles]))
+                         sleep=self.sleep is not None, vdw=vdw > 0.0, coulomb=qc > 0.0 and not far,
+                         reorder=self.reorder, one_material=_only(self._host["material"][:self.n_particles]),
+                         far_field=far, platform=-1 if not far or self.platform() is None else self.platform())
         geom = ListGeometry(cell_size=cell, max_neighbors=k, contact_extra=vdw,
                             far_range=qc + skin if qc > 0.0 else 0.0, max_far=k_far)
         consts = Params.constants(self.domain, self.gravity, skin, vdw, qc, self.model, self.sleep)
@@ -478,7 +542,7 @@ class Simulation:
         e.st.inv_inertia.from_numpy(pad(inv_inertia).astype(rdt))
         e.st.mat.from_numpy(pad(h["material"]))
         e.st.order.from_numpy(np.arange(cap, dtype=np.int32))  # slot = index until a list build reorders
-        if e.sw.coulomb:
+        if e.sw.coulomb or e.sw.far_field:
             e.st.charge.from_numpy(pad(h["charge"]).astype(rdt))
         self._host_forces = None
 
@@ -519,6 +583,8 @@ class Simulation:
             self._build_engine()
         if not self._forces_valid:
             self._rebuild(self.step)
+            if self._engine.sw.far_field:
+                self._refresh_far()
             self._engine.zero_forces(self.n_particles)
             if self._backup is None:  # something to fall back on if even the first forces fail
                 self._take_backup()
@@ -560,6 +626,7 @@ class Simulation:
         try:
             self._ensure_ready()
             e, n = self._engine, self.n_particles
+            every = self.model.long_range.refresh_steps if e.sw.far_field else 0
             s = 0
             while s < steps:
                 t0 = _time.perf_counter()
@@ -569,6 +636,8 @@ class Simulation:
                         chunk = min(chunk, self.backup_interval - self.step % self.backup_interval)
                     if callback is not None and callback_interval:
                         chunk = min(chunk, callback_interval - s % callback_interval)
+                    if every:
+                        chunk = min(chunk, every - self.step % every)
                     done, code = unpack(e.run_fused(n, chunk, dt, self.time, 0.0, 0))
                     for _ in range(done):
                         self.time += dt  # the same additions the kernel made
@@ -589,9 +658,13 @@ class Simulation:
                         self._fail(self.step, code)
                     if code & Status.REBUILD:
                         self._rebuild(self.step)
+                        if every:  # the particles moved up to half the skin: fresh long-range forces
+                            self._refresh_far()
                 if code or not fused:  # the forces of the last drifted step
                     e.forces(n, self.time, dt, dt)
                 e.path.record(done, _time.perf_counter() - t0)
+                if every and self.step % every == 0 and not code & Status.REBUILD:  # (fresh at a rebuild)
+                    self._refresh_far()
                 if self.backup_interval and self.step % self.backup_interval == 0:
                     self._take_backup()
                 if callback is not None and callback_interval and s % callback_interval == 0:
@@ -623,7 +696,7 @@ class Simulation:
             what = (f"neighbour-list overflow: particle {i} (and {count - 1} others) has more than "
                     f"{e.st.K} neighbours within r_i + r_j + skin"
                     + (f" or more than {e.st.nl.K_far} within the Coulomb cutoff {e.pr.coulomb_cutoff:.3g} m"
-                       " (raise max_far_neighbors=...)" if e.sw.coulomb else "")
+                       " (raise max_far_neighbors=...)" if e.sw.coulomb or e.sw.far_field else "")
                     + f"; raise Simulation(max_neighbors=...) above {e.st.K} or reduce the skin "
                     f"(now {e.pr.skin:.3g} m)")
         else:
@@ -729,6 +802,10 @@ class Simulation:
             ck.update(asleep=user(e.st.asleep), calm=user(e.st.calm), slept_at=user(e.st.slept_at))
         if e.st.nl.awake_counts:  # each particle's cell at the last build, which the rows were searched from
             ck.update(home=user(e.st.nl.home))
+        if e.st.nl.far:  # the charges' second list (built with the contact list; slots = indices)
+            ck.update(nb_far=user(e.st.nl.nb_far), count_far=user(e.st.nl.count_far))
+        if e.sw.far_field and self._far_force is not None:  # held until the next refresh
+            ck.update(far_force=self._far_force.copy())
         return ck
 
     def _restore_history(self, ck):
@@ -772,6 +849,17 @@ class Simulation:
                 put(e.st.slept_at, ck["slept_at"], ())
         if e.st.nl.awake_counts and "home" in ck:
             put(e.st.nl.home, ck["home"], ())
+        if e.st.nl.far:  # the charges' list as the run had it, or (from a checkpoint without it) a new one
+            if "nb_far" in ck and ck["nb_far"].shape[1] <= e.st.nl.K_far:
+                put(e.st.nl.nb_far, ck["nb_far"], (e.st.nl.K_far,))
+                put(e.st.nl.count_far, ck["count_far"], ())
+            else:
+                self._rebuild(int(ck["step"]))
+        if e.sw.far_field:  # the long-range forces the run held (slots = indices with charges)
+            if "far_force" in ck and len(ck["far_force"]) == self.n_particles:
+                self._put_far(np.asarray(ck["far_force"]))
+            else:
+                self._refresh_far()
         put(e.st.f, ck["force_raw"], (3,))
         put(e.st.t, ck["torque_raw"], (3,))
         put(e.st.v, ck["velocity_raw"], (3,))

@@ -42,7 +42,9 @@ class Switches:
     rolling: int               # contact.NONE, CONSTANT_TORQUE or EPSD
     clamp: bool                # normal force clamped at >= 0 (damping != "paper")
     vdw: bool                  # van der Waals cohesion
-    coulomb: bool              # charges (and image charges on conducting walls)
+    coulomb: bool              # charges within a cutoff (eq. 13, the far list; eq. 14 on conducting walls)
+    far_field: bool            # charges in long range: each particle's Coulomb force comes from the host
+                               # (taichi_dem.longrange), eq. 14 on the conducting walls but the platform
     reorder: bool              # renumber the slots in cell order at every list build
     one_material: int          # >= 0: every particle has this material id
     periodic: tuple            # per axis
@@ -60,17 +62,19 @@ class Switches:
 
     @staticmethod
     def of(model, domain, walls, real, pair_list: str, sleep: bool, vdw: bool, coulomb: bool,
-           reorder: bool, one_material: int = -1) -> Switches:
-        """The switches of a Simulation's engine; ``pair_list`` is "full", "half" or "slabs"."""
+           reorder: bool, one_material: int = -1, far_field: bool = False, platform: int = -1) -> Switches:
+        """The switches of a Simulation's engine; ``pair_list`` is "full", "half" or "slabs";
+        ``platform``: the wall whose images the long-range field carries (-1: none)."""
         slabs = pair_list == "slabs"
         return Switches(
             real=real, half=pair_list == "half" or slabs, slabs=slabs, sleep=bool(sleep),
             tangential=model.tangential != "none", rolling=int(model.rolling_id),
-            clamp=model.damping != "paper", vdw=bool(vdw), coulomb=bool(coulomb),
-            reorder=bool(reorder) and not coulomb, one_material=int(one_material),
+            clamp=model.damping != "paper", vdw=bool(vdw), coulomb=bool(coulomb), far_field=bool(far_field),
+            reorder=bool(reorder) and not (coulomb or far_field), one_material=int(one_material),
             periodic=tuple(bool(p) for p in domain.periodic),
             wall_kinds=tuple(w.kind for w in walls),
-            wall_conducting=tuple(bool(getattr(w, "conducting", False)) for w in walls),
+            wall_conducting=tuple(bool(getattr(w, "conducting", False)) and k != platform
+                                  for k, w in enumerate(walls)),
             wall_moving=tuple(w.kind != 0 or bool(np.any(np.asarray(getattr(w, "velocity", 0.0)) != 0))
                               for w in walls))
 
@@ -180,8 +184,11 @@ class DeviceState:
             self.asleep = ti.field(ti.i32, cap)
             self.calm = ti.field(ti.i32, cap)
             self.slept_at = ti.field(ti.f64, cap)  # time of the last force pass before it slept
-        if sw.coulomb:
+        if sw.coulomb or sw.far_field:
             self.charge = ti.field(real, cap)
+        if sw.far_field:
+            self.f_q = vec(real, cap)  # the long-range Coulomb force, held between refreshes
+            self.f_far = vec(real, cap)  # its far part, from the host (taichi_dem.longrange)
         # -- contact history, aligned with the list rows (placed in the list's slots, beside the
         # partner ids: NeighborList row_fields); walls get their own slots
         self.xi, self.xi_tmp = v3(real), v3(real)

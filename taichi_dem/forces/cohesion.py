@@ -12,6 +12,8 @@ Conventions: see :mod:`taichi_dem.forces`; every function returns a scalar magni
   that overlapping or coincident particles give a finite force (coincident: no direction, zero).
 * Image charge above a conducting wall: F = q² / (4π ε0 (2h)²) towards the wall, h the distance
   from the particle centre to the surface (eq. 14 with Z0 + s = h), clamped below at R_i.
+* Near part of the long-range Coulomb sum (:mod:`taichi_dem.longrange`): eq. 13 minus its smooth
+  Ewald part, k q_i q_j (erf(αr)/r² - 2α/√π exp(-α²r²)/r), which the host's mesh carries.
 """
 import taichi as ti
 
@@ -33,6 +35,27 @@ def vdw_force(hamaker, r_eff, gap, z0, cutoff, scale):
 def coulomb_force(qq, dist, r_sum):
     r = ti.max(dist, r_sum)
     return -typed(K_COULOMB, qq) * qq / (r * r)
+
+
+@ti.func
+def erfc(x):
+    """Complementary error function, x >= 0: a Chebyshev fit, fractional error < 1.2e-7
+    (Press et al., Numerical Recipes, section 6.2)."""
+    t = typed(1.0, x) / (typed(1.0, x) + typed(0.5, x) * x)
+    p = typed(0.17087277, x)
+    for c in ti.static((-0.82215223, 1.48851587, -1.13520398, 0.27886807, -0.18628806, 0.09678418,
+                        0.37409196, 1.00002368)):
+        p = typed(c, x) + t * p
+    return t * ti.exp(-x * x + typed(-1.26551223, x) + t * p)
+
+
+@ti.func
+def coulomb_near(qq, dist, r_sum, alpha):
+    """Eq. 13 (clamped as :func:`coulomb_force`) minus the smooth part the long-range mesh carries."""
+    x = alpha * dist
+    smooth = ((typed(1.0, qq) - erfc(x)) / (dist * dist)
+              - typed(1.1283791670955126, qq) * alpha * ti.exp(-x * x) / dist)  # 2/sqrt(pi)
+    return coulomb_force(qq, dist, r_sum) + typed(K_COULOMB, qq) * qq * smooth
 
 
 @ti.func
