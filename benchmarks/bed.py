@@ -70,12 +70,13 @@ def model(rolling="epsd", vdw=False, vdw_scale=1.0, g_scale=1.0, **kw):
 def simulation(positions, *, precision="f64", rolling="epsd", vdw=False, charges=False, sleep=False, half=False,
                colored=False, full=False, noteam=False, serial=False,
                vdw_scale=1.0, dt=scene.DT, gravity_factor=1.0, velocities=None, z_hi=None, radius=scene.RADIUS,
-               g_scale=1.0, model_kw=None, charge_sign=1, **sim_kw):
+               g_scale=1.0, model_kw=None, charge_sign=1, floor_conducting=True, **sim_kw):
     """The bed scene as a Simulation: periodic x/y box of side ``box_length(N)``, steel floor z = 0, closed top
     ``z_hi`` (default: highest sphere + r + 10 d, as the LIGGGHTS input), Table 1 powder, ``dt`` (s).
 
     ``charges``: every sphere carries the Table 1 tribo-charge (charge generation factor 0.03), of sign
-    ``charge_sign`` (+1, -1 or "random", seeded). ``model_kw``: more ``ContactModel`` options (e.g. the cutoffs).
+    ``charge_sign`` (+1, -1 or "random", seeded); ``floor_conducting``: the floor's images (eq. 14; with
+    ``long_range`` the grounded platform). ``model_kw``: more ``ContactModel`` options (e.g. the cutoffs).
     ``sleep``: ``taichi_dem.simulation.Sleep()`` defaults; ``half``: ``pair_list="half"`` (where the library has
     them)."""
     import taichi_dem as td
@@ -106,7 +107,7 @@ def simulation(positions, *, precision="f64", rolling="epsd", vdw=False, charges
     g = tuple(gravity_factor * c for c in scene.GRAVITY)
     sim = td.Simulation(domain=td.Box(lo=(0.0, 0.0, 0.0), hi=(L, L, z_hi), periodic=(True, True, False)),
                         model=m, gravity=g, dt=dt, precision=precision, **sim_kw)
-    sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
+    sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel, conducting=floor_conducting))
     q = None
     if charges:
         from taichi_dem.insertion import charge_from_generation_factor

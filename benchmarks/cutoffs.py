@@ -23,6 +23,14 @@ sphere's weight m g.
   ``err with layer term``: the kernel's sum plus the same uniform layer beyond the cutoff (the
   reference's formula with R0 = the cutoff), against the ``model`` reference: what a mean-field term
   would leave.
+* Long range (``ContactModel(long_range=SlabEwald())``, :mod:`taichi_dem.longrange`), with the floor a
+  grounded platform (against ``grounded``) and with the floor not conducting (against eq. 13 alone, no
+  image: the same host sum without eq. 14). That reference is exact for like charges (the layer beyond
+  R0 is nearly uniform) but not for random signs, whose lateral fluctuations beyond R0 it drops (its
+  per-sphere change from 0.75 R0 is printed); ``err vs converged`` compares with the same split sum on
+  the host at tight settings (4 d_max, mesh 0.35, gap 2). ``held``: the force the engine holds
+  ``refresh_steps - 1`` steps after its last refresh, against a fresh evaluation at the same positions
+  (after the timed steps).
 * vdW (eq. 11-12), with the spreading case's asperity factor (``--vdw-scale`` 0.007): the reference is the
   kernel itself at ``--vdw-ref`` µm (the force falls as 1/h^2). ``auto`` is the library's default cutoff,
   where the force falls to 1 % of the smallest sphere's weight.
@@ -51,7 +59,9 @@ COLUMNS = [("term", "term", "s"), ("charges", "charges", "s"), ("cutoff", "cutof
            ("err_mg", "err / mg", ".3g"),
            ("err_max_mg", "max err / mg", ".3g"), ("err_layer_mg", "err with layer term / mg", ".3g"),
            ("err_grounded_mg", "err vs grounded / mg", ".3g"),
-           ("kernel_vs_host", "kernel/host", ".1e"), ("status", "status", "s")]
+           ("kernel_vs_host", "kernel/host", ".1e"), ("err_conv_rel", "err vs converged / mean", ".2g"),
+           ("err_held_rel", "held / fresh - 1", ".2g"),
+           ("status", "status", "s")]
 
 
 def add_arguments(p: argparse.ArgumentParser):
@@ -64,6 +74,9 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--vdw-scale", type=float, default=0.007,
                    help="Hamaker force factor (the spreading case's asperity reduction; 1 = smooth spheres)")
     p.add_argument("--signs", default="same,random", help="charge signs: same (+1 each), random")
+    p.add_argument("--long-range", default="grounded,open",
+                   help="long-range rows: grounded (the floor a grounded platform), open (no images); '' for none")
+    p.add_argument("--refresh", type=int, default=None, help="SlabEwald.refresh_steps (default: the library's)")
     p.add_argument("--r0", type=float, default=None,
                    help="host reference radius, diameters (default: just under half the box side)")
     p.add_argument("--steps", type=int, default=1000, help="timed steps per setting")
@@ -83,11 +96,12 @@ def _list(text, kind=float):
 
 
 # --------------------------------------------------------------------------------------------- host sums
-def coulomb_host(pos, q, radius, L, r0, *, grounded=False, cutoff=None, chunk=400):
+def coulomb_host(pos, q, radius, L, r0, *, grounded=False, cutoff=None, own_image=True, chunk=400):
     """Coulomb + floor-image force on every sphere (N, 3), summed on the host.
 
     ``cutoff``: the kernel's truncation (pairs and own image closer than it); otherwise every pair
-    (and, ``grounded``, every image) within ``r0`` plus the uniform-layer far field beyond r0."""
+    (and, ``grounded``, every image) within ``r0`` plus the uniform-layer far field beyond r0.
+    ``own_image=False``: no eq. 14 (a floor that does not conduct)."""
     from scipy.spatial import cKDTree
 
     n = len(pos)
@@ -116,7 +130,7 @@ def coulomb_host(pos, q, radius, L, r0, *, grounded=False, cutoff=None, chunk=40
         for c in range(3):
             f[:, c] += np.bincount(i, weights=mag * d[:, c] / dist, minlength=n)
     h = p[:, 2]
-    if not grounded:  # eq. 14, own image only (in ``grounded`` it is one of the pairs)
+    if not grounded and own_image:  # eq. 14, own image only (in ``grounded`` it is one of the pairs)
         img = K_COULOMB * q * q / (2.0 * np.maximum(h, radius)) ** 2
         f[:, 2] -= img * (h < cutoff) if cutoff is not None else img
     if cutoff is None:  # the layer beyond r0, uniform in x and y
@@ -181,10 +195,12 @@ def coulomb_rows(pos, args, log=print):
         ref_small = coulomb_host(pos, q, rad, L, 0.75 * r0)
         grd = coulomb_host(pos, q, rad, L, r0, grounded=True)
         unc = abs(_mean(ref) / _mean(ref_small) - 1.0)
+        unc_each = _mean(ref - ref_small) / _mean(ref)
         ref_mg, grd_mg = _mean(ref) / mg, _mean(grd) / mg
         log(f"  charges {sign}: reference mean |F| = {ref_mg:.3g} mg (R0 = {r0 / d:.0f} d; {unc:.2%} from "
-            f"R0 x 0.75), grounded {grd_mg:.3g} mg")
-        rows.append(dict(term="coulomb", charges=sign, cutoff="reference", ref_change=unc, ref_mean_mg=ref_mg,
+            f"R0 x 0.75, per sphere {unc_each:.2%}), grounded {grd_mg:.3g} mg")
+        rows.append(dict(term="coulomb", charges=sign, cutoff="reference", ref_change=unc, ref_change_each=unc_each,
+                         ref_mean_mg=ref_mg,
                          grounded_mean_mg=grd_mg, err_grounded_mg=_mean(ref - grd) / mg, status="ok"))
         for c in _list(args.coulomb):
             row = dict(term="coulomb", charges=sign, cutoff=f"{c:g} d_max", ref_mean_mg=ref_mg)
@@ -203,7 +219,46 @@ def coulomb_rows(pos, args, log=print):
             log(f"    {sign} {row['cutoff']}: " + ", ".join(f"{k} {common.fmt(row.get(k))}" for k in
                                                           ("us_per_step", "err_mg", "err_grounded_mg", "status")))
             rows.append(row)
+        rows += long_range_rows(pos, q, s, sign, dict(grounded=grd, open=coulomb_host(
+            pos, q, rad, L, r0, own_image=False)), args, base, t0, mg, log)
     return rows, base, t0, nr0
+
+
+def long_range_rows(pos, q, s, sign, refs, args, base, t0, mg, log=print):
+    """One row per platform kind of ``--long-range``: error against its reference, cost, held-force drift.
+    ``base``: the bed's force without charges (the floor's conduction does not change it)."""
+    from taichi_dem.longrange import SlabEwald, slab_forces
+
+    lr = SlabEwald() if args.refresh is None else SlabEwald(refresh_steps=args.refresh)
+    L = scene.box_length(len(pos))
+    p = pos.copy()
+    p[:, :2] = np.mod(p[:, :2], L)
+    tight = SlabEwald(cutoff_diameters=4.0, mesh=0.35, gap=2.0).parameters(scene.DIAMETER)
+    rows = []
+    for kind in _list(args.long_range, str):
+        if kind not in refs:
+            raise common.ArgumentError(f"cutoffs: --long-range takes grounded and open, got {kind!r}")
+        ref = refs[kind]
+        row = dict(term="long range", charges=sign, cutoff=f"{kind}, {lr.cutoff_diameters:g} d + mesh, "
+                   f"every {lr.refresh_steps}", ref_mean_mg=_mean(ref) / mg)
+        try:
+            f, tq, nr, sim = _term_force(pos, steps=args.steps, charges=True, charge_sign=s,
+                                         floor_conducting=kind == "grounded", model_kw=dict(long_range=lr))
+            sim.run(steps=lr.refresh_steps - sim.step % lr.refresh_steps - 1)  # the longest-held force
+            held = sim._far_force.copy()
+            sim._refresh_far()
+            fresh = sim._far_force
+            conv = slab_forces(p, q, np.full(len(p), scene.RADIUS), (0.0, 0.0, 0.0), (L, L, 1.0),
+                               floor=0.0 if kind == "grounded" else None, **tight)
+            row.update(us_per_step=tq * 1e6, cost=tq / t0, rebuilds=nr, **_errors(f - base, ref, mg),
+                       err_conv_rel=_mean(f - base - conv) / _mean(conv),
+                       err_held_rel=_mean(held - fresh) / _mean(fresh), status="ok")
+        except Exception as exc:  # a benchmark reports, never stops
+            row["status"] = f"error: {common.exc_line(exc, 160)}"
+        log(f"    {sign} long range {kind}: " + ", ".join(f"{k} {common.fmt(row.get(k))}" for k in
+                                                       ("us_per_step", "cost", "err_rel", "err_held_rel", "status")))
+        rows.append(row)
+    return rows
 
 
 def vdw_rows(pos, args, base, t0, log=print):
@@ -262,7 +317,8 @@ def figure(rows: list[dict], out):
 def expected_seconds(args) -> float:
     per = 3.0 + args.n * args.steps * 1.1 * 2e-7
     settle = bed.expected_settle_s(args.n, args.settle_scale)
-    return settle + per * (2 + len(_list(args.vdw)) + len(_list(args.signs, str)) * len(_list(args.coulomb)) * 3)
+    per_sign = len(_list(args.coulomb)) * 3 + len(_list(args.long_range, str)) * 2
+    return settle + per * (2 + len(_list(args.vdw)) + len(_list(args.signs, str)) * per_sign)
 
 
 def run(args, argv=None) -> int:
@@ -291,11 +347,15 @@ def run(args, argv=None) -> int:
                  "setting. Force of a term = force with it minus without, at step 0; error = mean |F - F_ref| "
                  "over the spheres. Coulomb reference: eq. 13-14 with no cutoff (host sum, far layer as a "
                  "continuum); `err vs grounded`: against the floor as a grounded conductor (every sphere's "
-                 f"image acts on all); vdW reference: the kernel at {args.vdw_ref:g} µm. Figure "
+                 "image acts on all). Long range: `ContactModel(long_range=SlabEwald())` against the grounded "
+                 "reference (floor conducting) or eq. 13 alone (`open`: floor not conducting), and against the "
+                 "same split sum at tight settings (`err vs converged`); `held`: the force held refresh_steps - 1 "
+                 f"steps against a fresh one. vdW reference: the kernel at {args.vdw_ref:g} µm. Figure "
                  "`benchmarks/out/cutoffs.png`.", ""]
         for r in refs:
             lines.append(f"* charges {r['charges']}: reference mean |F| {r['ref_mean_mg']:.3g} mg "
-                         f"(changes {r['ref_change']:.2%} at 0.75 R0); grounded-floor mean |F| "
+                         f"(changes {r['ref_change']:.2%} at 0.75 R0, per sphere {r['ref_change_each']:.2%}); "
+                         "grounded-floor mean |F| "
                          f"{r['grounded_mean_mg']:.3g} mg, the two differ by {r['err_grounded_mg']:.3g} mg")
         lines += ["", common.markdown_table([r for r in rows if r["cutoff"] != "reference"], COLUMNS)]
         p = common.update_results(args.section or NAME, "Run time against error: the long-range cutoffs",

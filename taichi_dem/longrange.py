@@ -56,7 +56,7 @@ class SlabEwald:
     alpha_cutoff: float = 3.0
     mesh: float = 0.7
     gap: float = 1.0
-    refresh_steps: int = 100
+    refresh_steps: int = 200
 
     def __post_init__(self):
         for field, lo, hi in (("cutoff_diameters", 0.5, 20.0), ("alpha_cutoff", 1.0, 6.0), ("mesh", 0.1, 2.0),

@@ -372,9 +372,12 @@ def test_cutoffs_reference_gives_the_charged_sheets_gauss_field(grounded):
 
 
 def test_cutoffs_tiny(out):
-    """The kernel's truncated Coulomb force equals the host's to round-off, and the error columns are filled."""
+    """The kernel's truncated Coulomb force equals the host's to round-off, the error columns are filled, and the
+    long-range sum over a grounded floor is within 2 % of the host's tight-setting sum (like and random signs)
+    and of the grounded reference for like charges."""
     text = bench("cutoffs", "--n", 500, "--settle-scale", 0.1, "--coulomb", "1.5,3", "--vdw", "auto,0.26",
-                 "--signs", "same,random", "--steps", 5, "--out", out, "--record", "--results", out / "R.md")
+                 "--signs", "same,random", "--long-range", "grounded", "--steps", 5, "--out", out, "--record",
+                 "--results", out / "R.md")
     assert "expected duration" in text
     r = rows(out / "cutoffs.csv")
     assert all(x["status"] == "ok" for x in r), [x["status"] for x in r]
@@ -383,6 +386,9 @@ def test_cutoffs_tiny(out):
     for x in cut + [x for x in r if x["term"] == "vdw"]:
         assert float(x["us_per_step"]) > 0 and float(x["err_mg"]) >= 0 and math.isfinite(float(x["err_rel"]))
     assert all(math.isfinite(float(x["err_layer_mg"])) for x in cut)
+    far = {x["charges"]: x for x in r if x["term"] == "long range"}
+    assert sorted(far) == ["random", "same"] and all(float(x["err_conv_rel"]) < 0.02 for x in far.values())
+    assert float(far["same"]["err_rel"]) < 0.02
     assert "bench:cutoffs:begin" in (out / "R.md").read_text() and (out / "cutoffs.png").exists()
 
 
