@@ -28,7 +28,7 @@ sphere's weight m g.
   image: the same host sum without eq. 14). That reference is exact for like charges (the layer beyond
   R0 is nearly uniform) but not for random signs, whose lateral fluctuations beyond R0 it drops (its
   per-sphere change from 0.75 R0 is printed); ``err vs converged`` compares with the same split sum on
-  the host at tight settings (4 d_max, mesh 0.35, gap 2). ``held``: the force the engine holds
+  the host at tight settings (4 d_max or just under half the box, mesh 0.35, gap 2). ``held``: the force the engine holds
   ``refresh_steps - 1`` steps after its last refresh, against a fresh evaluation at the same positions
   (after the timed steps).
 * vdW (eq. 11-12), with the spreading case's asperity factor (``--vdw-scale`` 0.007): the reference is the
@@ -233,7 +233,8 @@ def long_range_rows(pos, q, s, sign, refs, args, base, t0, mg, log=print):
     L = scene.box_length(len(pos))
     p = pos.copy()
     p[:, :2] = np.mod(p[:, :2], L)
-    tight = SlabEwald(cutoff_diameters=4.0, mesh=0.35, gap=2.0).parameters(scene.DIAMETER)
+    tight = SlabEwald(cutoff_diameters=min(4.0, 0.49 * L / scene.DIAMETER), mesh=0.35, gap=2.0).parameters(
+        scene.DIAMETER)
     rows = []
     for kind in _list(args.long_range, str):
         if kind not in refs:

@@ -70,9 +70,9 @@ def test_charged_sheets_feel_gauss_field(grounded):
 @pytest.mark.parametrize("grounded", [True, False])
 def test_slab_sum_matches_the_direct_sum_over_periodic_copies(grounded):
     """Random-sign charges (a neutral set) in a periodic box: the split sum with the default settings against
-    eq. 13 summed directly over the lateral copies within 24 box lengths (their rest is a dipole tail that
-    changes the mean force by < 1e-4: checked at 48 copies when this test was written). Default accuracy:
-    mean error < 2 % of the mean force. Without a platform the total force vanishes (Newton's third law)."""
+    eq. 13 summed directly over the lateral copies within 24 box lengths (the copies out to 48 change each
+    charge's force by 0.3 % of the mean). The default settings are 1.1 % off (mean error over the mean
+    force); the target is 2 %. Without a platform the total force vanishes (Newton's third law)."""
     L = 0.4e-3
     pos = _cloud(40, L, 0.25e-3, seed=3)
     q = Q * np.array([1.0, -1.0] * 20)
