@@ -28,9 +28,9 @@ sphere's weight m g.
   image: the same host sum without eq. 14). That reference is exact for like charges (the layer beyond
   R0 is nearly uniform) but not for random signs, whose lateral fluctuations beyond R0 it drops (its
   per-sphere change from 0.75 R0 is printed); ``err vs converged`` compares with the same split sum on
-  the host at tight settings (4 d_max or just under half the box, mesh 0.35, gap 2). ``held``: the force the engine holds
-  ``refresh_steps - 1`` steps after its last refresh, against a fresh evaluation at the same positions
-  (after the timed steps).
+  the host at tight settings (4 d_max or just under half the box, mesh 0.35, gap 2). ``held``: the
+  force the engine holds ``refresh_steps - 1`` steps after its last refresh, against a fresh evaluation
+  at the same positions (after the timed steps).
 * vdW (eq. 11-12), with the spreading case's asperity factor (``--vdw-scale`` 0.007): the reference is the
   kernel itself at ``--vdw-ref`` µm (the force falls as 1/h^2). ``auto`` is the library's default cutoff,
   where the force falls to 1 % of the smallest sphere's weight.
