@@ -67,6 +67,7 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--chaos-seeds", type=int, default=None, help="shifted runs for the first N seeds only")
     p.add_argument("--set", default="", help="SpreadConfig overrides, key=value,... (e.g. length_mm=0.6)")
     p.add_argument("--out", default=None, help="output folder (default benchmarks/out)")
+    p.add_argument("--case-dir", default=None, help="case store (default OUT/sleep_cases): cases are keyed by their whole config, so two benchmarks given one store share the runs they have in common (knobs' default arm is sleep's default threshold)")
     p.add_argument("--record", action="store_true", help="update this benchmark's section of RESULTS.md")
     p.add_argument("--results", default=None, help="RESULTS.md to update (default benchmarks/RESULTS.md)")
     p.add_argument("--section", default=None, help="RESULTS.md section name (default: sleep)")
@@ -295,7 +296,7 @@ def run(args, argv=None) -> int:
     out = common.out_dir(args.out)
     info = common.machine_info("cpu")
     t0 = time.perf_counter()
-    cases = run_cases(params, out / "sleep_cases", args.collect, workers, "sleep on/off")
+    cases = run_cases(params, args.case_dir or out / "sleep_cases", args.collect, workers, "sleep on/off")
     done = [(int(c.params["seed"]), float(c.params["sleep_speed_mm_s"]), c.result,
              bool(c.params.get("chaos_shift_nm"))) for c in cases if c.result is not None]
     for c in cases:

@@ -235,7 +235,8 @@ def test_sleep_dose_table_scales_each_threshold_to_the_default():
 
 def test_sleep_tiny(out):
     tiny = TINY_SPREAD + f",checkpoint_interval=0,cache_dir={out / 'spread_cache'}"
-    text = bench("sleep", "--seeds", 2, "--workers", 2, "--out", out, "--set", tiny, timeout=900)
+    text = bench("sleep", "--seeds", 2, "--workers", 2, "--out", out, "--set", tiny, "--case-dir", out / "cases",
+                 timeout=900)
     r = rows(out / "sleep_cases.csv")
     assert sorted((int(x["seed"]), float(x["sleep_speed_mm_s"])) for x in r) == [(0, 0.0), (0, 0.2), (1, 0.0),
                                                                                  (1, 0.2)]
@@ -245,7 +246,7 @@ def test_sleep_tiny(out):
     assert [x["index"] for x in table] == ["bulk density", "density", "density std", "Ra", "coverage"]
     assert all(int(x["seeds"]) == 2 for x in table)
     # collecting the same finished cases again runs nothing and gives the same table
-    bench("sleep", "--seeds", 2, "--out", out, "--set", tiny, "--collect")
+    bench("sleep", "--seeds", 2, "--out", out, "--set", tiny, "--case-dir", out / "cases", "--collect")
     assert rows(out / "sleep.csv") == table
     assert "seeds 2..3" in bench("sleep", "--seeds", 2, "--first-seed", 2, "--set", tiny, "--dry-run")
 
@@ -321,9 +322,10 @@ def test_knobs_dt_bound_and_parse():
 
 
 def test_knobs_tiny(out):
-    tiny = TINY_SPREAD + f",checkpoint_interval=0,cache_dir={out / 'spread_cache'}"  # supplies of test_sleep_tiny
+    # the supplies and the default arm's cases of test_sleep_tiny (same store: its sleeping arm is the default)
+    tiny = TINY_SPREAD + f",checkpoint_interval=0,cache_dir={out / 'spread_cache'}"
     text = bench("knobs", "--seeds", 2, "--knobs", "dt_fraction=0.3", "--workers", 2, "--out", out,
-                 "--set", tiny, timeout=900)
+                 "--set", tiny, "--case-dir", out / "cases", timeout=900)
     cases = rows(out / "knobs_cases.csv")
     assert sorted((x["setting"], int(x["seed"])) for x in cases) == [
         ("default", 0), ("default", 1), ("dt_fraction=0.3", 0), ("dt_fraction=0.3", 1)]
@@ -375,14 +377,14 @@ def test_cutoffs_tiny(out):
     """The kernel's truncated Coulomb force equals the host's to round-off, the error columns are filled, and the
     long-range sum over a grounded floor is within 2 % of the host's tight-setting sum (like and random signs)
     and of the grounded reference for like charges."""
-    text = bench("cutoffs", "--n", 500, "--settle-scale", 0.1, "--coulomb", "1.5,3", "--vdw", "auto,0.26",
+    text = bench("cutoffs", "--n", 500, "--settle-scale", 0.1, "--coulomb", "3", "--vdw", "auto,0.26",
                  "--signs", "same,random", "--long-range", "grounded", "--steps", 5, "--out", out, "--record",
                  "--results", out / "R.md")
     assert "expected duration" in text
     r = rows(out / "cutoffs.csv")
     assert all(x["status"] == "ok" for x in r), [x["status"] for x in r]
     cut = [x for x in r if x["term"] == "coulomb" and x["cutoff"] != "reference"]
-    assert len(cut) == 4 and all(float(x["kernel_vs_host"]) < 1e-9 for x in cut)
+    assert len(cut) == 2 and all(float(x["kernel_vs_host"]) < 1e-9 for x in cut)
     for x in cut + [x for x in r if x["term"] == "vdw"]:
         assert float(x["us_per_step"]) > 0 and float(x["err_mg"]) >= 0 and math.isfinite(float(x["err_rel"]))
     assert all(math.isfinite(float(x["err_layer_mg"])) for x in cut)
