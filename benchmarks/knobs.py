@@ -52,7 +52,10 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--workers", type=int, default=None, help="local pool size (default: CPU count)")
     p.add_argument("--collect", action="store_true", help="analyse the finished cases only, run nothing")
     p.add_argument("--out", default=None, help="output folder (default benchmarks/out)")
-    p.add_argument("--case-dir", default=None, help="case store (default OUT/knob_cases): cases are keyed by their whole config, so two benchmarks given one store share the runs they have in common (knobs' default arm is sleep's default threshold)")
+    p.add_argument("--case-dir", default=None,
+                   help="case store (default OUT/knob_cases): cases are keyed by their whole config, so two "
+                        "benchmarks given one store share the runs they have in common (knobs' default "
+                        "arm is sleep's default threshold)")
     p.add_argument("--record", action="store_true", help="update this benchmark's section of RESULTS.md")
     p.add_argument("--results", default=None, help="RESULTS.md to update (default benchmarks/RESULTS.md)")
     p.add_argument("--section", default=None, help="RESULTS.md section name (default: knobs)")

@@ -67,7 +67,10 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--chaos-seeds", type=int, default=None, help="shifted runs for the first N seeds only")
     p.add_argument("--set", default="", help="SpreadConfig overrides, key=value,... (e.g. length_mm=0.6)")
     p.add_argument("--out", default=None, help="output folder (default benchmarks/out)")
-    p.add_argument("--case-dir", default=None, help="case store (default OUT/sleep_cases): cases are keyed by their whole config, so two benchmarks given one store share the runs they have in common (knobs' default arm is sleep's default threshold)")
+    p.add_argument("--case-dir", default=None,
+                   help="case store (default OUT/sleep_cases): cases are keyed by their whole config, so two "
+                        "benchmarks given one store share the runs they have in common (knobs' default "
+                        "arm is sleep's default threshold)")
     p.add_argument("--record", action="store_true", help="update this benchmark's section of RESULTS.md")
     p.add_argument("--results", default=None, help="RESULTS.md to update (default benchmarks/RESULTS.md)")
     p.add_argument("--section", default=None, help="RESULTS.md section name (default: sleep)")
