@@ -5,8 +5,10 @@ Coulomb force ``f_q`` (N) to the host's far part (``f_far``: the mesh and the ch
 the far list (pairs closer than the near cutoff + skin at the last list build), eq. 13 minus its smooth
 part (:func:`~taichi_dem.forces.cohesion.coulomb_near`); with a grounded platform at z = ``floor`` also
 each partner's image -q_j at 2 floor - z_j and the particle's own image (eq. 14's clamp, 2 max(h, r_i)).
-The contact pass adds ``f_q`` in every step until the next refresh. One thread, in row order: the sums
-are the same bits on every driver and thread count.
+The contact pass adds ``f_q`` in every step until the next refresh. With a list that holds each pair
+once (slabs, half) a row adds to its partners too, so the rows run on one thread, in row order; with
+the full list each row writes only its own particle and the rows run in parallel (a GPU's default).
+Either way the sums are the same bits on every driver and thread count.
 """
 import taichi as ti
 
@@ -32,7 +34,7 @@ class NearCoulomb:
         ti.loop_config(serialize=True)
         for i in range(n):
             self.st.f_q[i] = self.st.f_far[i]
-        ti.loop_config(serialize=True)
+        ti.loop_config(serialize=self.sw.half)
         for i in range(n):
             a = ti.cast(alpha, self.sw.real)
             c = ti.cast(cutoff, self.sw.real)

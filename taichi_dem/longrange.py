@@ -81,41 +81,41 @@ def slab_forces(position, charge, radius, lo, hi, *, floor=None, cutoff, alpha, 
     ``floor``: height of a grounded conducting platform (every charge's image acts on every charge),
     or None. ``cutoff``, ``alpha``, ``spacing``, ``gap``: see the module docstring
     (:meth:`SlabEwald.parameters`). The cutoff must be under half of each lateral length."""
-    pos = np.array(position, dtype=float).reshape(-1, 3)
-    q = np.asarray(charge, dtype=float).reshape(-1)
-    r = np.asarray(radius, dtype=float).reshape(-1)
-    n = len(pos)
-    lo = np.asarray(lo, dtype=float)
-    L = np.asarray(hi, dtype=float)[:2] - lo[:2]
+    pos, q, lo, L = _layer(position, charge, lo, hi, floor)
     if not cutoff < 0.5 * L.min():
         raise ValueError(f"slab_forces: cutoff {cutoff:.4g} m must be < half the smaller lateral length "
                          f"{0.5 * L.min():.4g} m (a wider box, or a smaller SlabEwald.cutoff_diameters)")
-    f = np.zeros((n, 3))
-    if n == 0 or not np.any(q):
-        return f
-    pos[:, :2] = lo[:2] + np.mod(pos[:, :2] - lo[:2], L)
-    if floor is not None and np.any(pos[:, 2] < floor):
-        k = int(np.argmin(pos[:, 2]))
-        raise ValueError(f"slab_forces: particle {k} is below the grounded platform "
-                         f"(z = {pos[k, 2]:.4g} m < {float(floor):.4g} m)")
+    if len(pos) == 0 or not np.any(q):
+        return np.zeros((len(pos), 3))
+    r = np.asarray(radius, dtype=float).reshape(-1)
     src, qs = _sources(pos, q, floor)
     rs = r if floor is None else np.concatenate([r, r])
-    f += _near(pos, q, r, src, qs, rs, lo, L, cutoff, alpha)
-    return f + _far(pos, q, src, qs, lo, L, alpha, spacing, gap)
+    return _near(pos, q, r, src, qs, rs, lo, L, cutoff, alpha) + _far(pos, q, src, qs, lo, L, alpha, spacing, gap)
 
 
 def far_forces(position, charge, lo, hi, *, floor=None, alpha, spacing, gap=1.0):
     """The far part alone (N, 3): the smooth Gaussians' field of every charge and image (mesh and
     sheets), times each charge; :func:`slab_forces` less its near sum (which the device adds)."""
+    pos, q, lo, L = _layer(position, charge, lo, hi, floor)
+    if len(pos) == 0 or not np.any(q):
+        return np.zeros((len(pos), 3))
+    src, qs = _sources(pos, q, floor)
+    return _far(pos, q, src, qs, lo, L, alpha, spacing, gap)
+
+
+def _layer(position, charge, lo, hi, floor):
+    """(positions wrapped into the box in x and y, charges, lo, lateral lengths); refuses a particle
+    below the platform."""
     pos = np.array(position, dtype=float).reshape(-1, 3)
     q = np.asarray(charge, dtype=float).reshape(-1)
     lo = np.asarray(lo, dtype=float)
     L = np.asarray(hi, dtype=float)[:2] - lo[:2]
-    if len(pos) == 0 or not np.any(q):
-        return np.zeros((len(pos), 3))
     pos[:, :2] = lo[:2] + np.mod(pos[:, :2] - lo[:2], L)
-    src, qs = _sources(pos, q, floor)
-    return _far(pos, q, src, qs, lo, L, alpha, spacing, gap)
+    if floor is not None and len(pos) and np.any(pos[:, 2] < floor):
+        k = int(np.argmin(pos[:, 2]))
+        raise ValueError(f"long-range charges: particle {k} is below the grounded platform "
+                         f"(z = {pos[k, 2]:.4g} m < {float(floor):.4g} m)")
+    return pos, q, lo, L
 
 
 def _sources(pos, q, floor):

@@ -37,6 +37,7 @@ from .materials import Material, rayleigh_time
 from .neighbor import on_cpu
 from .state import DeviceState, ListGeometry, Params, Switches
 from .status import Status, unpack
+from .walls import PLANE
 
 DEFAULT_DT_FRACTION = 0.15
 #: the pair lists (see :mod:`taichi_dem.contact_pass`): "full": gather over a full list (each pair
@@ -386,7 +387,7 @@ class Simulation:
         conducting plane whose normal is +z; None if there is none."""
         best = None
         for k, w in enumerate(self.walls):
-            if (getattr(w, "kind", None) == 0 and w.conducting and np.allclose(w.normal, (0.0, 0.0, 1.0))
+            if (getattr(w, "kind", None) == PLANE and w.conducting and np.allclose(w.normal, (0.0, 0.0, 1.0))
                     and not np.any(w.velocity != 0.0)):
                 if best is None or w.point[2] < self.walls[best].point[2]:
                     best = k
@@ -404,9 +405,10 @@ class Simulation:
                              f"lateral box length, {half:.4g} m (a wider box or fewer diameters)")
 
     def _refresh_far(self):
-        """Evaluate the long-range Coulomb forces (:func:`~taichi_dem.longrange.slab_forces`) at the
-        device's positions and hand them to the device (slots are the particles' indices: no
-        renumbering with charges)."""
+        """Evaluate the long-range Coulomb forces at the device's positions: the far part on the host
+        (:func:`~taichi_dem.longrange.far_forces`), the near part on the device
+        (:class:`~taichi_dem.coulomb_near.NearCoulomb`), their sum held in ``f_q`` (slots are the
+        particles' indices: no renumbering with charges)."""
         e, n = self._engine, self.n_particles
         k = self.platform()
         floor = None if k is None else float(self.walls[k].point[2])
