@@ -48,9 +48,9 @@ import numpy as np
 
 from benchmarks import bed, common
 from benchmarks.peers import bed_scene as scene
+from taichi_dem.longrange import K_COULOMB  # 1/(4 pi eps0); imports no Taichi
 
 NAME = "cutoffs"
-K_COULOMB = 8.9875517923e9  # 1/(4 pi eps0), N m^2 C^-2 (taichi_dem.forces.cohesion)
 
 COLUMNS = [("term", "term", "s"), ("charges", "charges", "s"), ("cutoff", "cutoff", "s"),
            ("us_per_step", "us/step", ".0f"), ("cost", "time / no term", ".2f"),
@@ -219,14 +219,15 @@ def coulomb_rows(pos, args, log=print):
             log(f"    {sign} {row['cutoff']}: " + ", ".join(f"{k} {common.fmt(row.get(k))}" for k in
                                                           ("us_per_step", "err_mg", "err_grounded_mg", "status")))
             rows.append(row)
-        rows += long_range_rows(pos, q, s, sign, dict(grounded=grd, open=coulomb_host(
-            pos, q, rad, L, r0, own_image=False)), args, base, t0, mg, log)
+        refs = dict(grounded=lambda g=grd: g, open=lambda c=q: coulomb_host(pos, c, rad, L, r0, own_image=False))
+        rows += long_range_rows(pos, q, s, sign, refs, args, base, t0, mg, log)
     return rows, base, t0, nr0
 
 
 def long_range_rows(pos, q, s, sign, refs, args, base, t0, mg, log=print):
-    """One row per platform kind of ``--long-range``: error against its reference, cost, held-force drift.
-    ``base``: the bed's force without charges (the floor's conduction does not change it)."""
+    """One row per platform kind of ``--long-range``: error against its reference (``refs[kind]()``, summed
+    only for the kinds asked for), cost, held-force drift. ``base``: the bed's force without charges (the
+    floor's conduction does not change it)."""
     from taichi_dem.longrange import SlabEwald, slab_forces
 
     lr = SlabEwald() if args.refresh is None else SlabEwald(refresh_steps=args.refresh)
@@ -239,7 +240,7 @@ def long_range_rows(pos, q, s, sign, refs, args, base, t0, mg, log=print):
     for kind in _list(args.long_range, str):
         if kind not in refs:
             raise common.ArgumentError(f"cutoffs: --long-range takes grounded and open, got {kind!r}")
-        ref = refs[kind]
+        ref = refs[kind]()
         row = dict(term="long range", charges=sign, cutoff=f"{kind}, {lr.cutoff_diameters:g} d + mesh, "
                    f"every {lr.refresh_steps}", ref_mean_mg=_mean(ref) / mg)
         try:

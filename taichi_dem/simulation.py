@@ -461,6 +461,7 @@ class Simulation:
         packed = [w.packed(t0) for w, t0 in zip(self.walls, self._wall_t0)]
         qc = self.coulomb_cutoff()
         far = self._long_range() is not None
+        platform = self.platform() if far else None
         if far:
             self._check_long_range()
         k_far = 0
@@ -471,7 +472,7 @@ class Simulation:
         sw = Switches.of(self.model, self.domain, self.walls, self.real, self.pair_list_used(),
                          sleep=self.sleep is not None, vdw=vdw > 0.0, coulomb=qc > 0.0 and not far,
                          reorder=self.reorder, one_material=_only(self._host["material"][:self.n_particles]),
-                         far_field=far, platform=-1 if not far or self.platform() is None else self.platform())
+                         far_field=far, platform=-1 if platform is None else platform)
         geom = ListGeometry(cell_size=cell, max_neighbors=k, contact_extra=vdw,
                             far_range=qc + skin if qc > 0.0 else 0.0, max_far=k_far)
         consts = Params.constants(self.domain, self.gravity, skin, vdw, qc, self.model, self.sleep)
