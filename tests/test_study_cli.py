@@ -276,6 +276,30 @@ def test_study_end_to_end_with_a_stand_in_and_resume(tmp_path, capsys):
     results2 = pd.read_csv(out / "results.csv")
     assert (results2.status == "cached").all() and results2.density.tolist() == results.density.tolist()
     assert len(os.listdir(out / "cases")) == n_case_dirs
+    # every point twice: the first replicate is the study above (cached), the second gets new seeds; the data CSV
+    # is the results table, and refitting it gives the study's surfaces
+    data = tmp_path / "data" / "study.csv"
+    assert run(argv + ["--replicates", "2", "--data", str(data)]) == 0
+    results3 = pd.read_csv(out / "results.csv")
+    assert len(results3) == 26 and results3.replicate.tolist() == [0] * 13 + [1] * 13
+    assert (results3.status[:13] == "cached").all() and (results3.status[13:] == "done").all()
+    assert results3.seed.nunique() == 26 and results3.density[:13].tolist() == results.density.tolist()
+    for r in (0, 1):
+        same = results3[results3.replicate == r][["vs", "d50"]].to_numpy()
+        assert (same == results[["vs", "d50"]].to_numpy()).all()
+    assert (results3.wall_time_s > 0).all()
+    assert pd.read_csv(data).equals(results3)
+    rsm3 = json.loads((out / "rsm.json").read_text())
+    lof = rsm3["density"]["lack_of_fit"]
+    assert lof["df_pure_error"] == 26 - 9  # 9 distinct points of the CCD
+    refit = tmp_path / "refit"
+    assert run(["fit", str(data), "--factors", "vs,d50", "--responses", ",".join(RESP), "--out", str(refit),
+                "--no-figures"]) == 0
+    again = json.loads((refit / "rsm.json").read_text())
+    for name in RESP:
+        assert again[name]["terms"] == pytest.approx(rsm3[name]["terms"], rel=1e-9), name
+    with pytest.raises(UsageError, match="--replicates: must be an integer >= 1"):
+        run(argv + ["--replicates", "0"])
 
 
 def test_study_through_a_dask_scheduler(tmp_path):

@@ -109,3 +109,36 @@ def test_invalid_factor_and_kind():
         Factor("a*b", 0.0, 1.0)
     with pytest.raises(ValueError):
         make_design("plackett", [VS, D50])
+
+
+def test_replicated_design_repeats_every_point_with_its_own_seeds():
+    from taichi_dem.study.design import replicates_for
+
+    d = central_composite([VS, D50], n_center=5, seed=3)
+    r = d.replicated(3)
+    assert r.n_runs == 39 and r.replicates == 3 and d.replicates == 1
+    assert np.array_equal(r.coded, np.vstack([d.coded] * 3)) and r.point_type == d.point_type * 3
+    assert r.seeds[:13] == d.seeds and len(set(r.seeds)) == 39  # replicate 0 is the design itself
+    assert r.to_frame().replicate.tolist() == [0] * 13 + [1] * 13 + [2] * 13
+    assert "replicate" not in d.to_frame()
+    assert [c["seed"] for c in r.cases()] == list(r.seeds)
+    with pytest.raises(ValueError, match="replicates must be an integer >= 1"):
+        d.replicated(0)
+    # standard error sd / sqrt(k) at most 1 % of the mean
+    assert replicates_for(20.0, 500.0) == 16  # (20 / 5)^2
+    assert replicates_for(21.0, 500.0) == 18  # 17.64 -> 18
+    assert replicates_for(0.0, 500.0) == 1
+    k = replicates_for(34.6, 466.0, target=0.01)
+    assert 34.6 / np.sqrt(k) <= 0.01 * 466.0 < 34.6 / np.sqrt(k - 1)
+    with pytest.raises(ValueError, match="mean must be"):
+        replicates_for(1.0, 0.0)
+
+
+def test_study_config_replicates_round_trip_and_range():
+    from taichi_dem.study.pipeline import ConfigError, StudyConfig
+
+    c = StudyConfig.from_dict({"replicates": 3})
+    assert c.replicates == 3 and StudyConfig.from_dict(c.to_dict()).replicates == 3
+    assert StudyConfig().replicates == 1
+    with pytest.raises(ConfigError, match="replicates: must be an integer >= 1, got 0"):
+        StudyConfig.from_dict({"replicates": 0})

@@ -207,6 +207,11 @@ def _cmd_study(args) -> int:
         cfg = StudyConfig.from_toml(args.config) if args.config else StudyConfig()
     except ConfigError as exc:
         raise _usage(f"--config: {exc}") from None
+    if args.replicates is not None:
+        try:
+            cfg = cfg.with_(replicates=_int(args.replicates, "--replicates", 1))
+        except ConfigError as exc:
+            raise _usage(f"--replicates: {exc}") from None
     if args.simulate is not None:
         if ":" not in args.simulate:
             raise _usage(f"--simulate: expected module:function, got {args.simulate!r}")
@@ -226,7 +231,8 @@ def _cmd_study(args) -> int:
             f"--simulate: cannot find module {mod_name!r} (from {cfg.simulate}); "
             "is the package installed / on PYTHONPATH?"
         )
-    res = run_study(cfg, args.out, scheduler=args.scheduler, workers=workers, progress=not args.no_progress)
+    res = run_study(cfg, args.out, scheduler=args.scheduler, workers=workers, progress=not args.no_progress,
+                    data_csv=args.data)
     print(res.summary())
     return 0 if res.run.n_failed == 0 and not res.fit_error else 1
 
@@ -311,5 +317,18 @@ def register(subparsers) -> None:
         help="simulate(params, out_dir) -> dict (default taichi_dem.scenes.spread_run:run_spread_case)",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="study folder")
+    p.add_argument(
+        "--replicates",
+        metavar="K",
+        default=None,
+        help="runs per design point, each with its own seed (>= 1; default: the config's, 1)",
+    )
+    p.add_argument(
+        "--data",
+        metavar="FILE.csv",
+        default=None,
+        help="also write every case (factors, replicate, seed, responses, status, key, wall time) to FILE.csv, "
+        "e.g. studies/data/NAME.csv; 'taichi-dem fit FILE.csv' refits it",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar (on a terminal) or lines (otherwise)")
     p.set_defaults(func=_cmd_study)

@@ -19,6 +19,9 @@ Conventions
       run gets its own random seed (``seed + run index``), so that the *centre replicates differ*
       in their powder packing: pure error and lack-of-fit then become estimable, which the
       paper's five identical centre runs made impossible.
+    * :meth:`Design.replicated` repeats every run k times with its own seeds (seed + r x runs);
+      :func:`replicates_for` gives the k at which a response's standard error per point reaches
+      a target fraction of its mean.
 
 This module never imports Taichi (nor does anything in :mod:`taichi_dem.study`).
 """
@@ -38,6 +41,7 @@ __all__ = [
     "central_composite",
     "box_behnken",
     "make_design",
+    "replicates_for",
     "to_coded",
     "to_natural",
     "DESIGN_KINDS",
@@ -133,6 +137,7 @@ class Design:
     point_type: tuple[str, ...]
     seeds: tuple[int, ...] | None = None
     run_order: tuple[int, ...] = field(default=())
+    replicate: tuple[int, ...] = field(default=())
 
     def __post_init__(self):
         coded = np.array(self.coded, dtype=float)
@@ -140,6 +145,35 @@ class Design:
         object.__setattr__(self, "coded", coded)
         if not self.run_order:
             object.__setattr__(self, "run_order", tuple(range(1, len(coded) + 1)))
+        if not self.replicate:
+            object.__setattr__(self, "replicate", (0,) * len(coded))
+
+    @property
+    def replicates(self) -> int:
+        """Runs per design point (1: the design as built)."""
+        return max(self.replicate) + 1 if self.replicate else 1
+
+    def replicated(self, k: int) -> Design:
+        """The design with every run repeated ``k`` times: replicate r of run i has the factors of
+        run i and the seed ``seed_i + r * n_runs``, so replicate 0 is the design itself (its cases
+        are the unreplicated study's) and no two runs share a seed. Runs are ordered replicate by
+        replicate (a study interrupted after replicate r has whole replicates done)."""
+        if not isinstance(k, int) or isinstance(k, bool) or k < 1:
+            raise ValueError(f"replicates must be an integer >= 1, got {k!r}")
+        if self.replicates != 1:
+            raise ValueError("the design is already replicated")
+        n = self.n_runs
+        return Design(
+            factors=self.factors,
+            coded=np.vstack([self.coded] * k),
+            kind=self.kind,
+            alpha=self.alpha,
+            n_center=self.n_center,
+            point_type=self.point_type * k,
+            seeds=None if self.seeds is None else tuple(s + r * n for r in range(k) for s in self.seeds),
+            run_order=tuple(range(1, n * k + 1)),
+            replicate=tuple(r for r in range(k) for _ in range(n)),
+        )
 
     @property
     def k(self) -> int:
@@ -166,6 +200,8 @@ class Design:
         df = pd.DataFrame(values, columns=list(self.names))
         df.insert(0, "run", list(self.run_order))
         df["point_type"] = list(self.point_type)
+        if self.replicates > 1:
+            df["replicate"] = list(self.replicate)
         if self.seeds is not None:
             df["seed"] = list(self.seeds)
         return df
@@ -195,13 +231,28 @@ class Design:
     def summary(self) -> str:
         lines = [
             f"{self.kind} design: {self.k} factors, {self.n_runs} runs "
-            f"({sum(t != 'center' for t in self.point_type)} non-centre + {self.n_center} centre)"
+            f"({sum(t != 'center' for t in self.point_type) // self.replicates} non-centre + {self.n_center} centre"
+            + (f", each run {self.replicates} times" if self.replicates > 1 else "") + ")"
             + (f", alpha = {self.alpha:.5f}" if self.alpha is not None else ""),
         ]
         for f in self.factors:
             lines.append(f"  {f.name}: coded -1/+1 = {f.low:g}/{f.high:g} {f.units}".rstrip())
         lines.append(self.to_frame().to_string(index=False, float_format=lambda v: f"{v:.2f}"))
         return "\n".join(lines)
+
+
+def replicates_for(sd: float, mean: float, target: float = 0.01) -> int:
+    """Runs per design point that bring a response's standard error per point, sd / sqrt(k), to
+    at most ``target`` x its mean: k = ceil((sd / (target mean))^2), at least 1. ``sd`` is the
+    seed-to-seed standard deviation of one run (e.g. of the centre replicates)."""
+    sd, mean, target = float(sd), float(mean), float(target)
+    if not (math.isfinite(sd) and sd >= 0.0):
+        raise ValueError(f"sd must be a finite number >= 0, got {sd}")
+    if not (math.isfinite(mean) and mean != 0.0):
+        raise ValueError(f"mean must be a finite non-zero number, got {mean}")
+    if not target > 0.0:
+        raise ValueError(f"target must be > 0, got {target}")
+    return max(1, math.ceil((sd / (target * abs(mean))) ** 2 - 1e-9))
 
 
 def _finish(factors, pts, types, kind, alpha, n_center, seed, randomize) -> Design:

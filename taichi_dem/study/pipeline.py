@@ -8,7 +8,8 @@ Role
         DIR/study.toml        the resolved configuration
         DIR/design.csv        the design (natural units, point type, seed)
         DIR/cases/<key>/      one folder per case (see runner)
-        DIR/results.csv       design + responses + case status
+        DIR/results.csv       design + responses + case status, key and wall time (one row per case:
+                              what ``taichi-dem fit`` refits, and what ``data_csv`` copies)
         DIR/rsm.json          the fitted surfaces (natural-unit terms; same format as `fit`)
         DIR/anova.md          ANOVA per response
         DIR/pareto.csv, DIR/choices.csv, DIR/verification.csv
@@ -23,6 +24,10 @@ Conventions
       ``apparent_density_kg_m3``, ``density_std_kg_m3``, ``roughness_um``; full quadratic
       (Table 5 was computed with it); NSGA-II with the section 3.1 settings; the compromise by
       pymoo pseudo-weights with equal weights.
+    * ``replicates = k`` runs every design point k times with its own seeds
+      (:meth:`Design.replicated`; replicate 0 is the unreplicated design, so its cases are reused);
+      the replicates give the fit's pure error and lack-of-fit test. :func:`replicates_for`
+      gives the k at which a response's standard error per point reaches a target.
     * Verification runs use seeds ``verify_seed + i`` (different from every design seed) and go
       through the same runner, so they are cached like design cases.
 
@@ -31,6 +36,7 @@ TOML layout (every key optional)::
     simulate = "taichi_dem.scenes.spread_run:run_spread_case"
     design = "ccd-rotatable"          # or "ccd-face", "box-behnken"
     center_points = 5
+    replicates = 1                    # runs per design point, each with its own seed
     seed = 1
     randomize = false
     [base]                            # fixed parameters of every case
@@ -60,10 +66,11 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from types import MappingProxyType
 
-from .design import DESIGN_KINDS, Factor, make_design
+from .design import DESIGN_KINDS, Factor, make_design, replicates_for
 from .runner import SPREAD_CASE
 
-__all__ = ["ConfigError", "StudyConfig", "StudyResults", "run_study", "PAPER_FACTORS", "PAPER_RESPONSES"]
+__all__ = ["ConfigError", "StudyConfig", "StudyResults", "run_study", "replicates_for", "PAPER_FACTORS",
+           "PAPER_RESPONSES"]
 
 
 class ConfigError(ValueError):
@@ -89,6 +96,7 @@ class StudyConfig:
     factors: tuple[Factor, ...] = PAPER_FACTORS
     design: str = "ccd-rotatable"
     center_points: int = 5
+    replicates: int = 1
     seed: int = 1
     randomize: bool = False
     base: Mapping = field(default_factory=lambda: _frozen({"ratio": 0.5, "roller_diameter_mm": 40.0}))
@@ -121,6 +129,8 @@ class StudyConfig:
             bad("design", f"must be one of {', '.join(DESIGN_KINDS)}, got {self.design!r}")
         if not isinstance(self.center_points, int) or self.center_points < 0:
             bad("center_points", f"must be an integer >= 0, got {self.center_points!r}")
+        if not isinstance(self.replicates, int) or isinstance(self.replicates, bool) or self.replicates < 1:
+            bad("replicates", f"must be an integer >= 1, got {self.replicates!r}")
         if len(self.factors) < 1:
             bad("factors", "need at least one factor")
         if self.design == "box-behnken" and len(self.factors) < 3:
@@ -162,6 +172,7 @@ class StudyConfig:
             "simulate",
             "design",
             "center_points",
+            "replicates",
             "seed",
             "randomize",
             "base",
@@ -175,7 +186,7 @@ class StudyConfig:
         if unknown:
             raise ConfigError(f"unknown key(s): {', '.join(sorted(unknown))} (known: {', '.join(sorted(known_top))})")
         kw: dict = {}
-        for k in ("simulate", "design", "center_points", "seed", "randomize"):
+        for k in ("simulate", "design", "center_points", "replicates", "seed", "randomize"):
             if k in d:
                 kw[k] = d[k]
         if "base" in d:
@@ -254,6 +265,7 @@ class StudyConfig:
             "simulate": self.simulate,
             "design": self.design,
             "center_points": self.center_points,
+            "replicates": self.replicates,
             "seed": self.seed,
             "randomize": self.randomize,
             "base": dict(self.base),
@@ -324,6 +336,7 @@ def _responses_table(design, run, cfg):
         table[name] = [float(c.result[key]) if c.ok and c.result and key in c.result else np.nan for c in run.cases]
     table["status"] = [c.status for c in run.cases]
     table["key"] = [c.key for c in run.cases]
+    table["wall_time_s"] = [np.nan if c.wall_time_s is None else float(c.wall_time_s) for c in run.cases]
     return table
 
 
@@ -336,11 +349,14 @@ def run_study(
     executor=None,
     progress=True,
     simulate=None,
+    data_csv: str | os.PathLike | None = None,
 ) -> StudyResults:
     """Run the whole study into ``out_dir`` (resumable: finished cases are reused).
 
     ``simulate`` overrides ``config.simulate`` (a ``module:function`` string or a picklable
-    callable)."""
+    callable). ``data_csv``: a second copy of ``results.csv`` (every case: factors, replicate,
+    seed, responses, status, key, wall time), e.g. under ``studies/data/`` to ship the study's
+    data with the project."""
     import tomli_w
 
     from . import optimize as opt
@@ -363,6 +379,8 @@ def run_study(
         tomli_w.dump(cfg.to_dict(), fh)
 
     design = make_design(cfg.design, cfg.factors, n_center=cfg.center_points, seed=cfg.seed, randomize=cfg.randomize)
+    if cfg.replicates > 1:
+        design = design.replicated(cfg.replicates)
     design.to_frame().to_csv(os.path.join(out_dir, "design.csv"), index=False)
     figures: dict[str, list[str]] = {"fit": [], "pareto": []}
 
@@ -373,6 +391,9 @@ def run_study(
                         description="design cases", factors=shown)
         table = _responses_table(design, run, cfg)
         table.to_csv(os.path.join(out_dir, "results.csv"), index=False)
+        if data_csv is not None:
+            os.makedirs(os.path.dirname(os.path.abspath(data_csv)), exist_ok=True)
+            table.to_csv(data_csv, index=False)
 
         fits, bands, fit_error = {}, {}, None
         try:
