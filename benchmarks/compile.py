@@ -80,7 +80,7 @@ def parse_options(text: str) -> list[tuple[str, dict]]:
             if not sep or not k.strip():
                 raise common.ArgumentError(f"--options: {kv!r} is not key=value")
             v = v.strip()
-            opts[k.strip()] = {"true": True, "false": False}.get(v.lower(), v)
+            opts[k.strip()] = {"true": True, "false": False}.get(v.lower(), int(v) if v.isdigit() else v)
         sets.append((item, opts))
     if not sets:
         raise common.ArgumentError("--options: no option set given")
