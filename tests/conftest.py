@@ -3,6 +3,13 @@ import os
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+#: One Taichi CPU thread per test process (``ti.init`` reads the variable; a value already set is kept):
+#: README's test command runs two pytest workers on two cores, and a worker, or a benchmark it starts, with a
+#: thread per core would fight the other one for them (a tiny spreading case runs as fast on one thread as on
+#: two). The tests marked ``threads`` need several threads: with one they are left to tests/test_threads.py,
+#: which runs them in a process with two.
+os.environ.setdefault("TI_CPU_MAX_NUM_THREADS", "1")
+THREADS = int(os.environ["TI_CPU_MAX_NUM_THREADS"])
 
 
 def _init_taichi():
@@ -71,10 +78,25 @@ XDIST_GROUPS = {
 }
 
 
+#: the longest tests (and groups), handed out first so that the two workers finish together
+FIRST = ("test_threads.py", "test_benchmarks.py::test_sleep_tiny", "test_benchmarks.py::test_knobs_tiny",
+         "test_benchmarks.py::test_stress_tiny", "test_benchmarks.py::test_throughput_tiny",
+         "test_benchmarks.py::test_cutoffs_tiny", "test_spread.py::test_tiny_two_layer",
+         "test_spread.py::test_resumed_spread", "test_benchmarks.py::test_accuracy_spread",
+         "test_benchmarks.py::test_compile_options")
+
+
 @pytest.hookimpl(tryfirst=True)  # before xdist's worker reads the marks
 def pytest_collection_modifyitems(config, items):
+    def rank(item):
+        test_id = item.nodeid.rpartition("tests/")[2]
+        return next((k for k, start in enumerate(FIRST) if test_id.startswith(start)), len(FIRST))
+
+    items.sort(key=rank)  # stable: the rest keep their order
     for item in items:
         test_id = item.nodeid.rpartition("tests/")[2]
         group = next((g for start, g in XDIST_GROUPS.items() if test_id.startswith(start)), None)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
+        if THREADS == 1 and item.get_closest_marker("threads") is not None:
+            item.add_marker(pytest.mark.skip(reason="one Taichi thread: run with two by tests/test_threads.py"))

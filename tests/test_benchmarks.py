@@ -235,7 +235,7 @@ def test_sleep_dose_table_scales_each_threshold_to_the_default():
 
 def test_sleep_tiny(out):
     tiny = TINY_SPREAD + f",checkpoint_interval=0,cache_dir={out / 'spread_cache'}"
-    text = bench("sleep", "--seeds", 2, "--workers", 2, "--out", out, "--set", tiny, "--case-dir", out / "cases",
+    text = bench("sleep", "--seeds", 2, "--workers", 1, "--out", out, "--set", tiny, "--case-dir", out / "cases",
                  timeout=900)
     r = rows(out / "sleep_cases.csv")
     assert sorted((int(x["seed"]), float(x["sleep_speed_mm_s"])) for x in r) == [(0, 0.0), (0, 0.2), (1, 0.0),
@@ -254,7 +254,7 @@ def test_sleep_tiny(out):
 def test_accuracy_spread_sweep_tiny(out):
     tiny = TINY_SPREAD
     bench("accuracy", "--spread", "--no-impacts", "--spread-dt", "0.25,0.5", "--spread-precision", "f64",
-          "--spread-set", tiny, "--workers", 2, "--out", out, timeout=900)
+          "--spread-set", tiny, "--workers", 1, "--out", out, timeout=900)
     r = [x for x in rows(out / "accuracy_spread.csv")] if (out / "accuracy_spread.csv").exists() else []
     assert len(r) == 2 and all(x["status"] == "ok" for x in r), r
     ref = [x for x in r if x["reference"] == "True"]
@@ -324,7 +324,7 @@ def test_knobs_dt_bound_and_parse():
 def test_knobs_tiny(out):
     # the supplies and the default arm's cases of test_sleep_tiny (same store: its sleeping arm is the default)
     tiny = TINY_SPREAD + f",checkpoint_interval=0,cache_dir={out / 'spread_cache'}"
-    text = bench("knobs", "--seeds", 2, "--knobs", "dt_fraction=0.3", "--workers", 2, "--out", out,
+    text = bench("knobs", "--seeds", 2, "--knobs", "dt_fraction=0.3", "--workers", 1, "--out", out,
                  "--set", tiny, "--case-dir", out / "cases", timeout=900)
     cases = rows(out / "knobs_cases.csv")
     assert sorted((x["setting"], int(x["seed"])) for x in cases) == [

@@ -412,6 +412,7 @@ def test_list_rows_put_the_closest_partners_first(table1, pair_list):
     assert sorted_rows > n // 4  # rows long enough for the order to mean something
 
 
+@pytest.mark.threads
 @pytest.mark.parametrize("cells", [2.5, 3.5])
 def test_colored_list_on_two_or_three_periodic_slabs(table1, cells):
     """With 2 (or 3) slabs across a periodic axis each slab is its neighbour's neighbour on both
@@ -448,6 +449,7 @@ def test_colored_list_on_two_or_three_periodic_slabs(table1, cells):
     assert abs(sa["force"].sum(axis=0)).max() < 1e-12 * scale * n  # pair forces cancel
 
 
+@pytest.mark.threads
 @pytest.mark.parametrize("strip_periodic", [True, False])
 def test_colored_list_walks_slabs_strip_by_strip(table1, monkeypatch, strip_periodic):
     """Slabs cut into tiles along a second axis (NeighborList.n_strips > 1): the pass walks
@@ -502,6 +504,7 @@ def test_colored_list_walks_slabs_strip_by_strip(table1, monkeypatch, strip_peri
         assert abs(sa["force"].sum(axis=0)).max() < 1e-12 * scale * n
 
 
+@pytest.mark.threads
 @pytest.mark.parametrize("pair_list", ["full", "colored"])
 def test_serial_fused_steps_equal_the_parallel_kernels_bit_for_bit(table1, pair_list):
     """The one-thread driver runs many steps per launch; the slab list's rows go in the
@@ -598,6 +601,7 @@ def test_input_errors_print_plain_numbers(table1):
     assert "got -1.0" in str(err.value) and "np." not in str(err.value)
 
 
+@pytest.mark.threads
 def test_team_barrier_timeout_stops_the_run_with_the_last_good_state(table1, tmp_path, monkeypatch):
     """A team of more workers than Taichi has threads can never meet at its first barrier: the
     spin gives up, and the run stops with a SimulationError that says what to change and
@@ -688,6 +692,7 @@ def test_path_chooser_leaves_a_hold_that_runs_slower_than_the_other_path():
     assert p.decided and not p.serial  # held: 3.0 per step is not slower than 4.0
 
 
+@pytest.mark.threads
 def test_light_build_loops_serial_or_parallel_give_the_same_bits(table1, monkeypatch, tmp_path):
     """Below neighbor.SERIAL_LIGHT_BELOW particles the light loops of a list build and
     renumbering (counts, clears, copies) run on the calling thread. Through several rebuilds,

@@ -85,7 +85,8 @@ def test_free_fall_sleeps_only_above_the_documented_threshold(table1, recwarn):
 
 
 @pytest.mark.parametrize("pair_list,cpu_serial", [("full", None), ("half", None), ("colored", None),
-                                                  ("full", False), ("colored", False)])
+                                                  pytest.param("full", False, marks=pytest.mark.threads),
+                                                  pytest.param("colored", False, marks=pytest.mark.threads)])
 def test_sleeper_is_woken_by_an_arriving_neighbour(table1, pair_list, cpu_serial):
     """No engine rebuild in between: only the moving partner can wake the sleeper. In the half
     lists the pair (0, 1) lives in the sleeper's row (index 0), so that row must wake it.
@@ -212,7 +213,8 @@ def _pair_spring_mismatch(sim):
     return worst, size
 
 
-@pytest.mark.parametrize("pair_list,kw", [("full", {}), ("full", dict(cpu_serial=False)),
+@pytest.mark.parametrize("pair_list,kw", [("full", {}),
+                                          pytest.param("full", dict(cpu_serial=False), marks=pytest.mark.threads),
                                           ("full", dict(cpu_serial=False, cpu_team=False)), ("colored", {})])
 def test_a_woken_pile_keeps_its_springs(table1, pair_list, kw):
     """A small pile sleeps at rest, then a roller parked above it wakes every sphere at once.
