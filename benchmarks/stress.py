@@ -95,6 +95,11 @@ def _bed(args):
     return pos
 
 
+def _fail(args) -> str:
+    """Where a case that blows up leaves its last good state: the benchmark's output folder."""
+    return str(common.out_dir(args.out))
+
+
 def _vmax(sim):
     return sim.step, bed.energy(sim, elastic=False)["v_max"]
 
@@ -122,12 +127,13 @@ def case_dt(args, traces):
     out = []
     pos = _bed(args)
     common.init_taichi(args.arch)
-    sim = bed.simulation(pos, precision=args.precision, dt=None)
+    sim = bed.simulation(pos, failure_dir=_fail(args), precision=args.precision, dt=None)
     t_r = sim.critical_dt()
     for f, must_refuse in ((1.01, True), (1.0, False)):
         powder, steel, model = bed.model()
         try:
-            s2 = td.Simulation(domain=td.Box(lo=(0, 0, 0), hi=(8 * R, 8 * R, 8 * R), periodic=(True, True, False)),
+            s2 = td.Simulation(failure_dir=_fail(args),
+                               domain=td.Box(lo=(0, 0, 0), hi=(8 * R, 8 * R, 8 * R), periodic=(True, True, False)),
                                model=model, dt=f * t_r)
             s2.add_particles(position=[[4 * R, 4 * R, 2 * R]], radius=R, material=powder)
             refused, msg = False, "accepted"
@@ -142,10 +148,11 @@ def case_dt(args, traces):
         try:
             common.init_taichi(args.arch)
             if past:
-                sim = bed.simulation(pos, precision=args.precision, dt=None, backup_interval=0)
+                sim = bed.simulation(pos, failure_dir=_fail(args), precision=args.precision, dt=None, backup_interval=0)
                 sim._dt_user = f * sim.critical_dt()  # behind the guard, as the spreading scene sets dt
             else:
-                sim = bed.simulation(pos, precision=args.precision, dt=f * t_r, backup_interval=0)
+                sim = bed.simulation(pos, failure_dir=_fail(args),
+                                     precision=args.precision, dt=f * t_r, backup_interval=0)
             e0 = bed.energy(sim)["total"]
             samples, err = run_chunks(sim, args.steps, args.chunk, lambda s: (s.step, bed.energy(s)))
             gain = max((e["total"] - e0) for _, e in samples[1:]) / unit if len(samples) > 1 else 0.0
@@ -198,7 +205,8 @@ def case_overlap(args, traces):
             import taichi_dem as td
 
             z_hi = float(p[:, 2].max() + r + 40 * scene.DIAMETER)
-            sim = bed.simulation(p, precision=args.precision, radius=r, backup_interval=0, z_hi=z_hi)
+            sim = bed.simulation(p, failure_dir=_fail(args),
+                                 precision=args.precision, radius=r, backup_interval=0, z_hi=z_hi)
             # a closed container: a steel lid just below the top of the box sends the launched spheres back
             floor_steel = sim.walls[0].material  # the model's own steel (the floor's)
             sim.add_wall(td.Plane(point=(0.0, 0.0, z_hi - 0.5 * r), normal=(0.0, 0.0, -1.0), material=floor_steel))
@@ -304,7 +312,8 @@ def case_cohesion(args, traces):
         v_g = math.sqrt(2 * 9.81 * float(pos[:, 2].max()))
         v_bound = math.hypot(v_coh, v_g)
         common.init_taichi(args.arch)
-        sim = bed.simulation(pos, precision=args.precision, vdw=True, vdw_scale=1.0, backup_interval=0)
+        sim = bed.simulation(pos, failure_dir=_fail(args),
+                             precision=args.precision, vdw=True, vdw_scale=1.0, backup_interval=0)
         samples, err = run_chunks(sim, args.steps, args.chunk, lambda s: (s.step, bed.energy(s)))
         vmax = max(e["v_max"] for _, e in samples)
         ke_end, ke_peak = samples[-1][1]["ke"], max(e["ke"] for _, e in samples)
@@ -340,7 +349,8 @@ def case_ratio(args, traces):
         powder, steel, model = bed.model(rolling="epsd")
         common.init_taichi(args.arch)
         box = td.Box(lo=(0, 0, 0), hi=(side, side, height + 4 * r_l), periodic=(True, True, False))
-        sim = td.Simulation(domain=box, model=model, precision=args.precision, backup_interval=0)
+        sim = td.Simulation(failure_dir=_fail(args),
+                            domain=box, model=model, precision=args.precision, backup_interval=0)
         sim.add_wall(td.Plane(point=(0, 0, 0), normal=(0, 0, 1), material=steel))
         vel = np.zeros_like(pos)
         vel[:, 2] = -0.3
@@ -400,7 +410,8 @@ def case_gas(args, traces):
         model = td.ContactModel(rolling="none")
         model.set_pair(powder, powder, restitution=1.0, friction=0.0)
         common.init_taichi(args.arch)
-        sim = td.Simulation(domain=td.Box(lo=(0, 0, 0), hi=(side,) * 3, periodic=(True, True, True)), model=model,
+        sim = td.Simulation(failure_dir=_fail(args),
+                            domain=td.Box(lo=(0, 0, 0), hi=(side,) * 3, periodic=(True, True, True)), model=model,
                             gravity=(0, 0, 0), precision=args.precision, backup_interval=0)
         sim.add_particles(position=pos, radius=rad, material=powder, velocity=vel)
         e_star, _ = effective_moduli(powder, powder)
@@ -430,7 +441,7 @@ def case_rest(args, traces):
     setting = f"bed N={n} at rest, {steps} steps ({steps * scene.DT * 1e3:g} ms)"
     try:
         common.init_taichi(args.arch)
-        sim = bed.simulation(pos, precision=args.precision)
+        sim = bed.simulation(pos, failure_dir=_fail(args), precision=args.precision)
         relax = max(1, steps // 10)
         chunk = max(args.chunk, steps // 100)
         sim.run(steps=relax)

@@ -124,6 +124,7 @@ def test_stress_tiny(out):
     assert "crashed" not in {x["figure"] for x in r}, [x["detail"] for x in r if x["figure"] == "crashed"]
     refusal = [x for x in r if x["setting"] == "dt = 1.01 t_R"][0]
     assert refusal["result"] == "PASS"  # Simulation refuses dt above critical_dt()
+    assert list(out.glob("last_good_step*.npz"))  # the run past the limit left its last good state in --out
     assert "PASS" in text or "FAIL" in text
 
 
