@@ -88,14 +88,12 @@ FIRST = ("test_threads.py", "test_benchmarks.py::test_sleep_tiny", "test_benchma
 
 @pytest.hookimpl(tryfirst=True)  # before xdist's worker reads the marks
 def pytest_collection_modifyitems(config, items):
-    def rank(item):
-        test_id = item.nodeid.rpartition("tests/")[2]
-        return next((k for k, start in enumerate(FIRST) if test_id.startswith(start)), len(FIRST))
+    def _id(item):
+        return item.nodeid.rpartition("tests/")[2]
 
-    items.sort(key=rank)  # stable: the rest keep their order
-    for item in items:
-        test_id = item.nodeid.rpartition("tests/")[2]
-        group = next((g for start, g in XDIST_GROUPS.items() if test_id.startswith(start)), None)
+    items.sort(key=lambda item: next((k for k, s in enumerate(FIRST) if _id(item).startswith(s)), len(FIRST)))
+    for item in items:  # the sort is stable: the rest keep their order
+        group = next((g for start, g in XDIST_GROUPS.items() if _id(item).startswith(start)), None)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
         if THREADS == 1 and item.get_closest_marker("threads") is not None:

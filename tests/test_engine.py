@@ -418,10 +418,7 @@ def test_colored_list_on_two_or_three_periodic_slabs(table1, cells):
     """With 2 (or 3) slabs across a periodic axis each slab is its neighbour's neighbour on both
     sides; the partial sums must still cancel every pair force and give the same bits on the
     one-thread path as on the parallel kernels (all slabs at once)."""
-    import taichi as ti
 
-    if ti.lang.impl.current_cfg().cpu_max_num_threads == 1:
-        pytest.skip("one Taichi thread: every run is serial")
     powder, steel = table1
     r_max = 1.2 * R
     L = cells * (2 * r_max + 0.2 * r_max)  # cells x the search range (2 r_max + skin)
@@ -457,12 +454,9 @@ def test_colored_list_walks_slabs_strip_by_strip(table1, monkeypatch, strip_peri
     them has run. The one-thread path, the CPU team and the all-slabs-at-once kernels must give
     the same bits, the forces must match the gather, and the pair forces cancel (without walls). Fails when a
     layer is drifted before a row of the next strip (or, periodic, of the last strip) reads it."""
-    import taichi as ti
 
     from taichi_dem import neighbor
 
-    if ti.lang.impl.current_cfg().cpu_max_num_threads == 1:
-        pytest.skip("one Taichi thread: every run is serial")
     monkeypatch.setattr(neighbor, "STRIP_CELLS", 3)
     powder, steel = table1
     r_max = 1.2 * R
@@ -510,10 +504,7 @@ def test_serial_fused_steps_equal_the_parallel_kernels_bit_for_bit(table1, pair_
     """The one-thread driver runs many steps per launch; the slab list's rows go in the
     parallel loop's order, so the trajectory is the same bits as with the parallel kernels,
     list rebuilds and the first half kick included. So is one where PathChooser switches."""
-    import taichi as ti
 
-    if ti.lang.impl.current_cfg().cpu_max_num_threads == 1:
-        pytest.skip("one Taichi thread: every run is serial")
     powder, steel = table1
 
     def run(cpu_serial, probe=None, team=True):
@@ -611,8 +602,6 @@ def test_team_barrier_timeout_stops_the_run_with_the_last_good_state(table1, tmp
     from taichi_dem import drivers, engine
 
     threads = ti.lang.impl.current_cfg().cpu_max_num_threads
-    if threads == 1:
-        pytest.skip("one Taichi thread: no CPU team")
     powder, steel = table1
     monkeypatch.setattr(engine, "team_threads", lambda: threads + 1)
     monkeypatch.setattr(drivers, "TEAM_SPIN_LIMIT", 200_000)  # read by the team barrier
