@@ -36,20 +36,22 @@ _TI = {"arch": None}
 
 
 # --------------------------------------------------------------------------------------------- taichi
-def init_taichi(arch: str = "cpu", quiet: bool = True):
+def init_taichi(arch: str = "cpu", quiet: bool = True, keep: bool = False):
     """(Re)initialise Taichi on ``arch`` ("cpu" or "gpu") with f64 default; frees every field allocated so far.
 
     Each benchmark case calls this first: Taichi cannot free the fields of a finished Simulation, so without a
-    reset the memory of all cases would add up (a 1M-particle bed holds several GB)."""
+    reset the memory of all cases would add up (a 1M-particle bed holds several GB). ``keep``: a case whose
+    timings do not include compiling keeps the program, and the engines compiled in it, while the process is
+    small (:func:`taichi_dem.runtime.init_once`)."""
     os.environ.setdefault("MPLBACKEND", "Agg")
     import taichi as ti
 
-    from taichi_dem.runtime import init
+    from taichi_dem.runtime import init, init_once
 
     kw = dict(log_level=ti.ERROR if quiet else ti.WARN)
     if arch == "gpu":
         kw["device_memory_fraction"] = 0.85
-    init(arch, **kw)
+    (init_once if keep else init)(arch, **kw)
     _TI["arch"] = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
     return ti
 

@@ -126,7 +126,7 @@ def case_dt(args, traces):
 
     out = []
     pos = _bed(args)
-    common.init_taichi(args.arch)
+    common.init_taichi(args.arch, keep=True)
     sim = bed.simulation(pos, failure_dir=_fail(args), precision=args.precision, dt=None)
     t_r = sim.critical_dt()
     for f, must_refuse in ((1.01, True), (1.0, False)):
@@ -146,7 +146,7 @@ def case_dt(args, traces):
     for f, past in [(x, False) for x in _floats(args.dt_sweep)] + [(x, True) for x in _floats(args.dt_past)]:
         setting = f"bed N={args.n}, dt = {f:g} t_R" + (" (past the limit)" if past else "")
         try:
-            common.init_taichi(args.arch)
+            common.init_taichi(args.arch, keep=True)
             if past:
                 sim = bed.simulation(pos, failure_dir=_fail(args), precision=args.precision, dt=None, backup_interval=0)
                 sim._dt_user = f * sim.critical_dt()  # behind the guard, as the spreading scene sets dt
@@ -201,7 +201,7 @@ def case_overlap(args, traces):
             per += 8.0 / 15.0 * e_pw * math.sqrt(r) * ov_floor**2.5
             m = scene.particle_mass(r)
             v_bound = float(np.sqrt(2 * per.max() / m))
-            common.init_taichi(args.arch)
+            common.init_taichi(args.arch, keep=True)
             import taichi_dem as td
 
             z_hi = float(p[:, 2].max() + r + 40 * scene.DIAMETER)
@@ -250,7 +250,7 @@ def case_roller(args, traces):
             names = {f.name for f in dataclasses.fields(sp.SpreadConfig)}
             c = sp.SpreadConfig(**{k: v for k, v in kw.items() if k in names}).validate()
             lay = sp.Layout.of(c)
-            common.init_taichi(args.arch)
+            common.init_taichi(args.arch, keep=True)
             u = vs * 1e-3 * (1.0 + ratio)
             v_bound = 2.0 * u + math.sqrt(2 * 9.81 * lay.z_hi)
             samples, first = [], {}
@@ -311,7 +311,7 @@ def case_cohesion(args, traces):
         v_coh = math.sqrt(2 * (12 * works[0] + works[1]) / m)
         v_g = math.sqrt(2 * 9.81 * float(pos[:, 2].max()))
         v_bound = math.hypot(v_coh, v_g)
-        common.init_taichi(args.arch)
+        common.init_taichi(args.arch, keep=True)
         sim = bed.simulation(pos, failure_dir=_fail(args),
                              precision=args.precision, vdw=True, vdw_scale=1.0, backup_interval=0)
         samples, err = run_chunks(sim, args.steps, args.chunk, lambda s: (s.step, bed.energy(s)))
@@ -347,7 +347,7 @@ def case_ratio(args, traces):
         pos, rad = random_packing((0, 0, 0), (side, side, height), radii, rng, periodic=(True, True, False),
                                   allow_fewer=True)
         powder, steel, model = bed.model(rolling="epsd")
-        common.init_taichi(args.arch)
+        common.init_taichi(args.arch, keep=True)
         box = td.Box(lo=(0, 0, 0), hi=(side, side, height + 4 * r_l), periodic=(True, True, False))
         sim = td.Simulation(failure_dir=_fail(args),
                             domain=box, model=model, precision=args.precision, backup_interval=0)
@@ -409,7 +409,7 @@ def case_gas(args, traces):
         vel -= vel.mean(axis=0)
         model = td.ContactModel(rolling="none")
         model.set_pair(powder, powder, restitution=1.0, friction=0.0)
-        common.init_taichi(args.arch)
+        common.init_taichi(args.arch, keep=True)
         sim = td.Simulation(failure_dir=_fail(args),
                             domain=td.Box(lo=(0, 0, 0), hi=(side,) * 3, periodic=(True, True, True)), model=model,
                             gravity=(0, 0, 0), precision=args.precision, backup_interval=0)
@@ -440,7 +440,7 @@ def case_rest(args, traces):
     steps = args.rest_steps
     setting = f"bed N={n} at rest, {steps} steps ({steps * scene.DT * 1e3:g} ms)"
     try:
-        common.init_taichi(args.arch)
+        common.init_taichi(args.arch, keep=True)
         sim = bed.simulation(pos, failure_dir=_fail(args), precision=args.precision)
         relax = max(1, steps // 10)
         chunk = max(args.chunk, steps // 100)
@@ -562,7 +562,7 @@ def run(args, argv=None) -> int:
     print(f"stress: cases {','.join(cases)}; expected duration ~{common.hms(expected_seconds(args, cases))}")
     if args.dry_run:
         return 0
-    common.init_taichi(args.arch)
+    common.init_taichi(args.arch, keep=True)
     info = common.machine_info()
     t_start = time.perf_counter()
     rows, traces = [], {}

@@ -35,9 +35,12 @@ from .errors import SimulationError, plain
 from .longrange import far_forces
 from .materials import Material, rayleigh_time
 from .neighbor import on_cpu
+from .runtime import memoize_source_info
 from .state import DeviceState, ListGeometry, Params, Switches
 from .status import Status, unpack
 from .walls import PLANE
+
+memoize_source_info()  # the same compile messages, built once (taichi_dem.runtime)
 
 DEFAULT_DT_FRACTION = 0.15
 #: the pair lists (see :mod:`taichi_dem.contact_pass`): "full": gather over a full list (each pair

@@ -171,8 +171,7 @@ def run(args) -> dict:
             return
         out = os.path.join(args.out, f"{stage}_v{vs:g}_A{s:.4g}_s{seed}")
         t0 = time.perf_counter()
-        m = run_spread(c, out, resume=True, progress=False, init_taichi=not _INIT[0])
-        _INIT[0] = True
+        m = run_spread(c, out, resume=True, progress=False)
         row = dict(stage=stage, vs_mm_s=float(vs), hamaker_scale=float(f"{s:.6g}"), seed=seed,
                    wall_time_s=time.perf_counter() - t0, config_hash=h) | {k: m.get(k) for k in COLUMNS
                                                                           if k in m}
@@ -194,9 +193,6 @@ def run(args) -> dict:
     with open(os.path.splitext(args.csv)[0] + ".json", "w") as f:
         json.dump(res, f, indent=2)
     return res
-
-
-_INIT = [False]
 
 
 def read_rows_row(row: dict) -> dict:

@@ -39,9 +39,9 @@ LOOSE = 0.26  # solid fraction of the first supply's random insertion (it jams n
 def _init_taichi(arch):
     import taichi as ti
 
-    from ..runtime import init
+    from ..runtime import init_once
 
-    init(arch, log_level=ti.WARN)
+    init_once(arch, log_level=ti.WARN)  # a worker running case after case keeps its compiled engines
 
 
 def _save_config(c: SpreadConfig, path):
@@ -279,6 +279,9 @@ def shift_highest_particle(sim, dx: float):
 def run_spread(c: SpreadConfig, out: str, resume: bool = False, progress: bool = True,
                init_taichi: bool = True, on_chunk=None) -> dict:
     """Spread ``c.layers`` layers; returns the metrics (also written to ``out/metrics.json``).
+
+    ``init_taichi``: start Taichi on ``c.arch`` (:func:`taichi_dem.runtime.init_once`: a process that has
+    already run a case on the CPU keeps its program and compiled engines); False: use the running one.
 
     ``on_chunk(sim, roller, layer)``, if given, is called after every chunk of a pass (a probe: the
     stress benchmark checks speeds and penetrations with it)."""
