@@ -51,16 +51,26 @@ class Engine:
         self.near = NearCoulomb(st, sw) if sw.far_field else None  # long-range charges: the near part
         self.one_thread = OneThread(self.body)
         self.per_loop = PerLoop(self.body)
-        cpu = on_cpu()
-        self.team_size = team_threads() if cpu else 1
+        self.team_size = team_threads() if on_cpu() else 1
+        self.team_driver, self.driving = None, None
+        self.drive(cpu_serial, cpu_team)
+
+    def drive(self, cpu_serial=None, cpu_team=True):
+        """Choose the CPU drivers (see the class docstring). Every driver runs on the same fields and a
+        driver's kernels compile at its first launch, so one engine serves Simulations of any of these
+        settings; a new setting starts a new :class:`PathChooser`, the same one keeps the one it has."""
+        if self.driving == (cpu_serial, cpu_team):
+            return
+        self.driving = (cpu_serial, cpu_team)
         self.team = bool(cpu_team) and self.team_size >= 2  # the parallel driver is the CPU team
-        self.team_driver = Team(self.body, self.team_size) if self.team else None
-        if not cpu:
+        if self.team and self.team_driver is None:
+            self.team_driver = Team(self.body, self.team_size)
+        if not on_cpu():
             cpu_serial = False
         elif (ti.lang.impl.current_cfg().cpu_max_num_threads == 1
-              or st.capacity < (SERIAL_BELOW_TEAM if self.team else SERIAL_BELOW)):
+              or self.st.capacity < (SERIAL_BELOW_TEAM if self.team else SERIAL_BELOW)):
             cpu_serial = True if cpu_serial is None else cpu_serial
-        self.path = PathChooser(cpu_serial, st.capacity)
+        self.path = PathChooser(cpu_serial, self.st.capacity)
 
     # -- the device state's fields and the sizes, by the names host code uses
     def __getattr__(self, name):

@@ -479,7 +479,7 @@ class Simulation:
         geom = ListGeometry(cell_size=cell, max_neighbors=k, contact_extra=vdw,
                             far_range=qc + skin if qc > 0.0 else 0.0, max_far=k_far)
         consts = Params.constants(self.domain, self.gravity, skin, vdw, qc, self.model, self.sleep)
-        key = (sw, geom, len(self.model.materials), tuple(sorted(consts.items())), self.cpu_serial, self.cpu_team)
+        key = (sw, geom, len(self.model.materials), tuple(sorted(consts.items())))  # any CPU driver (Engine.drive)
         e = self._engine
         fresh = False
         if (e is None or self._engine_key != key or cap > e.st.capacity
@@ -494,6 +494,7 @@ class Simulation:
                 pr = Params(sw, self.domain, self.model.pair_table(), len(self.model.materials), self.gravity,
                             skin, vdw, qc, self.model, self.sleep)
                 e = Engine(st, pr, sw, cpu_serial=self.cpu_serial, cpu_team=self.cpu_team)
+            e.drive(self.cpu_serial, self.cpu_team)
             self._engine, self._engine_key, self._engine_program = e, key, _program()
             self._engine_done = weakref.finalize(self, _ENGINES.give, key, e, self._engine_program)
         if not fresh:  # nothing of the last run may leak into this one (a new engine's fields are zero)

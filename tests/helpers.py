@@ -26,3 +26,18 @@ def hertz_reference(e_star, r_eff, m_eff, v):
 def settle_overlap(e_star, r, m, g=9.81):
     """Static Hertz overlap of a sphere resting on a plane under its weight."""
     return (m * g / (4.0 / 3.0 * e_star * math.sqrt(r))) ** (2.0 / 3.0)
+
+
+def ended(sim):
+    """What a test reads of a Simulation that has run (its state, its contacts and steps, its engine's
+    drivers and list shape), then the Simulation closed: the next one built alike runs on the same compiled
+    engine, with any CPU driver (``Engine.drive``)."""
+    from types import SimpleNamespace
+
+    e = sim._engine
+    nl = SimpleNamespace(**{k: getattr(e.nl, k, None) for k in ("n_slabs", "n_strips", "strip_axis",
+                                                                 "strip_periodic")})
+    out = SimpleNamespace(state=sim.state(), contacts=sim.contacts(), n_rebuilds=sim.n_rebuilds, step=sim.step,
+                          time=sim.time, serial=e.serial(), team=e.team, cost=dict(e.path.cost), nl=nl)
+    sim.close()
+    return out

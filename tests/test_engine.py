@@ -8,7 +8,7 @@ import pytest
 import taichi_dem as td
 from taichi_dem.errors import SimulationError
 
-from helpers import model_for, settle_overlap
+from helpers import ended, model_for, settle_overlap
 
 R = 25e-6
 
@@ -433,12 +433,12 @@ def test_colored_list_on_two_or_three_periodic_slabs(table1, cells):
                           material=powder, velocity=rng.normal(0, 0.05, (n, 3)),
                           angular_velocity=rng.normal(0, 500, (n, 3)))
         sim.run(steps=200)
-        return sim
+        return ended(sim)
 
     a, b, c = run("colored", cpu_serial=True), run("colored", cpu_serial=False, team=False), run("full")
-    assert a._engine.nl.n_slabs == int(cells) and a.contacts() > 10
-    assert not b._engine.serial() and not b._engine.team
-    sa, sb, sc = a.state(), b.state(), c.state()
+    assert a.nl.n_slabs == int(cells) and a.contacts > 10
+    assert a.serial and not b.serial and not b.team
+    sa, sb, sc = a.state, b.state, c.state
     for k in ("position", "velocity", "force", "torque"):
         np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
     scale = np.abs(sc["force"]).max()
@@ -479,16 +479,16 @@ def test_colored_list_walks_slabs_strip_by_strip(table1, monkeypatch, strip_peri
         sim.add_particles(position=pos, radius=rng.uniform(0.8, 1.2, n) * R, material=powder,
                           velocity=rng.normal(0, 0.05, (n, 3)), angular_velocity=rng.normal(0, 500, (n, 3)))
         sim.run(steps=200)
-        return sim
+        return ended(sim)
 
     a = run("colored", cpu_serial=True)
     b = run("colored", cpu_serial=False, team=False)
     c = run("colored", cpu_serial=False, team=True)
     d = run("full")
-    nl = a._engine.nl
+    nl = a.nl
     assert (nl.n_slabs, nl.n_strips, nl.strip_axis, nl.strip_periodic) == (10, 3, 1, strip_periodic)
-    assert a.contacts() > 50 and c._engine.team and not c._engine.serial()
-    sa, sb, sc, sd = a.state(), b.state(), c.state(), d.state()
+    assert a.contacts > 50 and a.serial and not b.serial and not b.team and c.team and not c.serial
+    sa, sb, sc, sd = a.state, b.state, c.state, d.state
     for k in ("position", "velocity", "force", "torque"):
         np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
         np.testing.assert_array_equal(sa[k], sc[k], err_msg=k)
@@ -515,15 +515,15 @@ def test_serial_fused_steps_equal_the_parallel_kernels_bit_for_bit(table1, pair_
             s._engine.path.fixed = None
             s._engine.path.PROBE, s._engine.path.HOLD = probe
         s.run(steps=399)
-        return s
+        return ended(s)
 
     a, b, c, d = run(False), run(True), run(None, probe=(7, 23)), run(False, team=False)
-    assert not a._engine.serial() and b._engine.serial()
-    assert a._engine.team and not d._engine.team  # a: the CPU team; d: one launch per parallel loop
-    assert c._engine.path.cost[True] is not None and c._engine.path.cost[False] is not None
+    assert not a.serial and b.serial
+    assert a.team and not d.team  # a: the CPU team; d: one launch per parallel loop
+    assert c.cost[True] is not None and c.cost[False] is not None
     assert a.n_rebuilds == b.n_rebuilds and a.n_rebuilds > 1
     assert a.step == b.step == c.step and a.time == b.time == c.time
-    sa, sb, sc, sd = a.state(), b.state(), c.state(), d.state()
+    sa, sb, sc, sd = a.state, b.state, c.state, d.state
     for k in ("position", "velocity", "angular_velocity", "force", "torque"):
         np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
         np.testing.assert_array_equal(sa[k], sc[k], err_msg=k)
