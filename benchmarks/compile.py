@@ -4,7 +4,9 @@ Each option set runs in a fresh process with Taichi's offline cache off (every k
 falling lattice of ``--n`` spheres (Table 1 powder, cohesion x 0.007, EPSD rolling, with and without
 sleeping (``--sleep``), steel floor, periodic in x and y) runs 10 steps and ``--steps`` steps (every kernel is
 built at its first launch; the list rebuild's first comes in those steps), then ``--steps`` timed steps.
-"compile" is the first 10 steps plus the first block's time over the timed block's. The rounds alternate the option
+"compile" is the first 10 steps plus the first block's time over the timed block's. Besides ``ti.init``'s options,
+``source_info=taichi`` builds Taichi's per-node source text at every node instead of once per position
+(:func:`taichi_dem.runtime.memoize_source_info`). The rounds alternate the option
 sets, so that a shared machine's drift falls on all of them. The final positions are compared bit for
 bit with the first option set's.
 """
@@ -28,9 +30,14 @@ import json, sys, time
 import numpy as np
 import taichi as ti
 opts = json.loads(sys.argv[1])
+source_info = opts.pop("source_info", "memo")
 n, steps, out, sleep = int(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5] == "on"
 ti.init(arch=ti.cpu, default_fp=ti.f64, log_level=ti.ERROR, offline_cache=False, **opts)
 import taichi_dem as td
+import taichi_dem.simulation
+if source_info == "taichi":  # Taichi's own per-node source text, built at every node (taichi_dem.runtime)
+    from taichi.lang.ast import ast_transformer_utils as utils
+    utils.ASTTransformerContext.get_pos_info = utils.ASTTransformerContext.get_pos_info.original
 from taichi_dem.materials import table1_model
 powder, steel, model = table1_model(cohesion=True, hamaker_scale=0.007)
 model.pair_table()  # the host-side restitution solve, outside the compile time
@@ -59,7 +66,8 @@ def add_arguments(p: argparse.ArgumentParser):
     p.add_argument("--steps", type=int, default=12000, help="steps of the warm-up block and of the timed block")
     p.add_argument("--rounds", type=int, default=3, help="alternating rounds of all option sets")
     p.add_argument("--options", default=OPTION_SETS,
-                   help="option sets separated by ';', each 'default' or comma-separated ti.init key=value")
+                   help="option sets separated by ';', each 'default' or comma-separated ti.init key=value "
+                        "(and source_info=taichi: Taichi's own per-node source text)")
     p.add_argument("--sleep", default="on,off", help="sleeping on, off or both (on,off)")
     p.add_argument("--out", default=None)
     p.add_argument("--record", action="store_true", help="write the section of RESULTS.md")

@@ -405,7 +405,6 @@ def test_calibration_resumes_without_rerunning_finished_runs(tmp_path, monkeypat
         return dict(bulk_density_kg_m3=rho, apparent_density_kg_m3=rho, n_particles=10)
 
     monkeypatch.setattr(spread_run, "run_spread", fake_run)
-    monkeypatch.setattr(cal, "_INIT", [True])
     args = SimpleNamespace(set={}, first_seed=0, seeds=2, csv=str(tmp_path / "cal.csv"), speed=100.0,
                            holdout_speed=140.0, target=579.8, scales=[0.002, 0.02], out=str(tmp_path / "runs"),
                            no_holdout=True)
