@@ -208,8 +208,26 @@ class DeviceState:
 
     def reset(self):
         """Zero every field (particles, list rows, contact history, cells), as a new state has them:
-        an engine handed to another Simulation starts from nothing of the last one's."""
-        for part in (self, self.nl):
-            for v in vars(part).values():
-                if isinstance(v, ti.Field):
-                    v.fill(0)
+        an engine handed to another Simulation starts from nothing of the last one's. One kernel for
+        all of them (``Field.fill`` compiles one per field: 2 s for an engine, at its first hand-on)."""
+        if getattr(self, "_all_fields", None) is None:
+            self._all_fields = tuple(v for part in (self, self.nl) for v in vars(part).values()
+                                     if isinstance(v, ti.Field))
+        self._zero()
+
+    @ti.kernel
+    def _zero(self):
+        for f in ti.static(self._all_fields):
+            if ti.static(len(f.shape) == 0):  # the scalar flags
+                f[None] = 0
+            else:
+                for I in ti.grouped(f):
+                    if ti.static(isinstance(f, ti.MatrixField)):
+                        for a in ti.static(range(f.n)):
+                            if ti.static(f.ndim == 1):
+                                f[I][a] = 0
+                            else:
+                                for b in ti.static(range(f.m)):
+                                    f[I][a, b] = 0
+                    else:
+                        f[I] = 0
