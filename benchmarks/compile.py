@@ -4,7 +4,8 @@ Each option set runs in a fresh process with Taichi's offline cache off (every k
 falling lattice of ``--n`` spheres (Table 1 powder, cohesion x 0.007, EPSD rolling, with and without
 sleeping (``--sleep``), steel floor, periodic in x and y) runs 10 steps and ``--steps`` steps (every kernel is
 built at its first launch; the list rebuild's first comes in those steps), then ``--steps`` timed steps.
-"compile" is the first 10 steps plus the first block's time over the timed block's. Besides ``ti.init``'s options,
+"compile" is the first 10 steps plus the first block's time over the timed block's; "front end" the part of it in
+Taichi's Python front end (each kernel's AST to its IR). Besides ``ti.init``'s options,
 ``source_info=taichi`` builds Taichi's per-node source text at every node instead of once per position
 (:func:`taichi_dem.runtime.memoize_source_info`). The rounds alternate the option
 sets, so that a shared machine's drift falls on all of them. The final positions are compared bit for
@@ -38,6 +39,16 @@ import taichi_dem.simulation
 if source_info == "taichi":  # Taichi's own per-node source text, built at every node (taichi_dem.runtime)
     from taichi.lang.ast import ast_transformer_utils as utils
     utils.ASTTransformerContext.get_pos_info = utils.ASTTransformerContext.get_pos_info.original
+from taichi.lang import kernel_impl
+front = [0.0]  # seconds in Taichi's Python front end (a kernel's AST to its IR, ti.funcs inlined)
+_materialize = kernel_impl.Kernel.materialize
+def materialize(self, *a, **kw):
+    t = time.perf_counter()
+    try:
+        return _materialize(self, *a, **kw)
+    finally:
+        front[0] += time.perf_counter() - t
+kernel_impl.Kernel.materialize = materialize
 from taichi_dem.materials import table1_model
 powder, steel, model = table1_model(cohesion=True, hamaker_scale=0.007)
 model.pair_table()  # the host-side restitution solve, outside the compile time
@@ -57,7 +68,7 @@ t0 = time.perf_counter(); sim.run(steps=10); t1 = time.perf_counter()
 sim.run(steps=steps); t2 = time.perf_counter()  # the list rebuild's kernels compile at its first launch
 sim.run(steps=steps); t3 = time.perf_counter()
 np.save(out, sim.state()["position"])
-print(json.dumps(dict(compile_s=(t1 - t0) + (t2 - t1) - (t3 - t2), run_s=t3 - t2)))
+print(json.dumps(dict(compile_s=(t1 - t0) + (t2 - t1) - (t3 - t2), run_s=t3 - t2, front_s=front[0])))
 """
 
 
@@ -117,8 +128,9 @@ def run(args, argv=None) -> int:
                 res = json.loads(proc.stdout.strip().splitlines()[-1])
                 same = bool(np.array_equal(np.load(out / f"compile_positions_{sleep}_0.npy"), np.load(npy)))
                 rows.append(dict(round=r + 1, sleep=sleep, options=label, compile_s=res["compile_s"],
-                                 run_s=res["run_s"], same_bits=same))
-                print(f"round {r + 1}, sleeping {sleep}: {label}: compile {res['compile_s']:.1f} s, {args.steps} "
+                                 front_s=res["front_s"], run_s=res["run_s"], same_bits=same))
+                print(f"round {r + 1}, sleeping {sleep}: {label}: compile {res['compile_s']:.1f} s (front end "
+                      f"{res['front_s']:.1f} s), {args.steps} "
                       f"steps {res['run_s']:.2f} s, same bits as '{sets[0][0]}': {same}", flush=True)
     common.write_csv(out / "compile.csv", rows)
     summary = []
@@ -127,6 +139,7 @@ def run(args, argv=None) -> int:
         for label, _ in sets:
             mine = [x for x in rows if x["options"] == label and x["sleep"] == sleep]
             row = dict(sleep=sleep, options=label, compile_s=statistics.median(x["compile_s"] for x in mine),
+                       front_s=statistics.median(x["front_s"] for x in mine),
                        run_s=statistics.median(x["run_s"] for x in mine),
                        same_bits="yes" if all(x["same_bits"] for x in mine) else "no")
             base = base or row
@@ -134,7 +147,8 @@ def run(args, argv=None) -> int:
             summary.append(row)
     cols = [("sleep", "sleeping", "s"), ("options", "ti.init options", "s"),
             ("compile_s", "compile s (median)", ".3g"),
-            ("compile_ratio", "compile / default", ".2f"), ("run_s", f"{args.steps} steps s (median)", ".3g"),
+            ("compile_ratio", "compile / default", ".2f"), ("front_s", "of it front end s", ".3g"),
+            ("run_s", f"{args.steps} steps s (median)", ".3g"),
             ("run_ratio", "run / default", ".2f"), ("same_bits", "same bits", "s")]
     common.print_table(summary, cols, title=f"{args.n} spheres, {args.rounds} rounds")
     if args.record:

@@ -408,5 +408,5 @@ def test_compile_options_tiny(out):
                  "--sleep", "on", "--out", out)
     r = rows(out / "compile.csv")
     assert [x["options"] for x in r] == ["default", "cfg_optimization=False"]
-    assert all(float(x["compile_s"]) > 0 and float(x["run_s"]) > 0 for x in r)
+    assert all(float(x["compile_s"]) > float(x["front_s"]) > 0 and float(x["run_s"]) > 0 for x in r)
     assert r[1]["same_bits"] == "True", text
