@@ -494,9 +494,9 @@ class Simulation:
                 pr = Params(sw, self.domain, self.model.pair_table(), len(self.model.materials), self.gravity,
                             skin, vdw, qc, self.model, self.sleep)
                 e = Engine(st, pr, sw, cpu_serial=self.cpu_serial, cpu_team=self.cpu_team)
-            e.drive(self.cpu_serial, self.cpu_team)
             self._engine, self._engine_key, self._engine_program = e, key, _program()
             self._engine_done = weakref.finalize(self, _ENGINES.give, key, e, self._engine_program)
+        e.drive(self.cpu_serial, self.cpu_team)
         if not fresh:  # nothing of the last run may leak into this one (a new engine's fields are zero)
             e.st.reset()
             e.pr.set_pairs(self.model.pair_table())
