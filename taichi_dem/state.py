@@ -208,16 +208,21 @@ class DeviceState:
 
     def reset(self):
         """Zero every field (particles, list rows, contact history, cells), as a new state has them:
-        an engine handed to another Simulation starts from nothing of the last one's. One kernel for
-        all of them (``Field.fill`` compiles one per field: 2 s for an engine, at its first hand-on)."""
-        if getattr(self, "_all_fields", None) is None:
-            self._all_fields = tuple(v for part in (self, self.nl) for v in vars(part).values()
-                                     if isinstance(v, ti.Field))
-        self._zero()
+        an engine handed to another Simulation starts from nothing of the last one's. One kernel per 24
+        fields (``Field.fill`` compiles one per field: 2 s for an engine, at its first hand-on)."""
+        if getattr(self, "_zeroers", None) is None:
+            every = [v for part in (self, self.nl) for v in vars(part).values() if isinstance(v, ti.Field)]
+            self._zeroers = [zero_kernel(tuple(every[k:k + 24])) for k in range(0, len(every), 24)]
+        for zero in self._zeroers:  # under Taichi's unrolling limit (32) per kernel
+            zero()
+
+
+def zero_kernel(fields):
+    """A kernel that zeroes ``fields`` (scalar or vector/matrix fields of any shape)."""
 
     @ti.kernel
-    def _zero(self):
-        for f in ti.static(self._all_fields):
+    def zero():
+        for f in ti.static(fields):
             if ti.static(len(f.shape) == 0):  # the scalar flags
                 f[None] = 0
             else:
@@ -231,3 +236,5 @@ class DeviceState:
                                     f[I][a, b] = 0
                     else:
                         f[I] = 0
+
+    return zero

@@ -117,7 +117,16 @@ def test_an_ended_simulation_hands_its_compiled_engine_on(table1, monkeypatch):
     assert len(built) == 1  # b ran on a's engine
     assert np.array_equal(b.state()["position"], first["position"])
     assert np.array_equal(b.state()["angular_velocity"], first["angular_velocity"])
+    st = b._engine.st
     b.close()
+    import warnings
+
+    import taichi as ti
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # e.g. Taichi's warning on unrolling too many fields in one kernel
+        st.reset()
+    fields = [v for part in (st, st.nl) for v in vars(part).values() if isinstance(v, ti.Field)]
+    assert len(fields) > 30 and not [f for f in fields if np.any(f.to_numpy())]  # all zero, a new engine's
     dense_cloud(powder, steel, "f32", seed=5, n=200).run(steps=1)  # another signature: compiled anew
     assert len(built) == 2
 
