@@ -7,9 +7,9 @@ kernels then compile in about half the time and run the same bits at the same sp
 ``ti.init`` called directly works as well; it only compiles slower.
 
 Taichi's Python front end writes, for every AST node of every kernel it builds, the node's source line with a
-caret underline (textwrap), and a ``ti.func`` is rebuilt at every call site: half of the engine's front-end time
-(``python -m benchmarks compile``). :func:`memoize_source_info` makes Taichi keep those strings by position:
-the same text, built once. ``taichi_dem.simulation`` applies it on import.
+caret underline (textwrap), and a ``ti.func`` is rebuilt at every call site: about 40 % of the engine's
+front-end time (``python -m benchmarks compile``). :func:`memoize_source_info` makes Taichi keep those strings
+by position: the same text, built once. ``taichi_dem.simulation`` applies it on import.
 
 :func:`init_once` is for a process that runs case after case (a study's or a benchmark's pool worker): it keeps
 the Taichi program, and with it every engine compiled so far, while the process stays under
@@ -40,7 +40,8 @@ def init(arch: str = "cpu", **kw):
     return ti
 
 
-def _program():
+def current_program():
+    """The running Taichi program (a new one after every ``ti.init``)."""
     import taichi as ti
 
     return ti.lang.impl.get_runtime().prog
@@ -63,11 +64,11 @@ def init_once(arch: str = "cpu", keep_below: int = KEEP_BELOW_BYTES, **kw):
 
     key = (arch, tuple(sorted((k, repr(v)) for k, v in kw.items())))
     rss = resident_bytes()
-    if (arch == "cpu" and _ONCE.get("key") == key and _ONCE.get("program") is _program()
+    if (arch == "cpu" and _ONCE.get("key") == key and _ONCE.get("program") is current_program()
             and rss is not None and rss < keep_below):
         return ti
     init(arch, **kw)
-    _ONCE.update(key=key, program=_program())
+    _ONCE.update(key=key, program=current_program())
     return ti
 
 

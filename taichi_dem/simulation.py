@@ -35,6 +35,7 @@ from .errors import SimulationError, plain
 from .longrange import far_forces
 from .materials import Material, rayleigh_time
 from .neighbor import on_cpu
+from .runtime import current_program as _program
 from .runtime import memoize_source_info
 from .state import DeviceState, ListGeometry, Params, Switches
 from .status import Status, unpack
@@ -130,11 +131,6 @@ class _EnginePool:
         pick = min(fits, key=lambda ep: ep[0].st.capacity)
         self.free[key].remove(pick)
         return pick[0]
-
-
-def _program():
-    """The running Taichi program (a new one after every ``ti.init``)."""
-    return ti.lang.impl.get_runtime().prog
 
 
 _ENGINES = _EnginePool()

@@ -68,7 +68,7 @@ def test_init_once_keeps_the_program_only_while_it_may(monkeypatch):
     monkeypatch.setattr(runtime, "resident_bytes", lambda: None)  # the system does not say: start anew
     runtime.init_once("cpu", log_level="error")
     assert len(calls) == 4
-    monkeypatch.setattr(runtime, "_program", lambda: object())  # someone called ti.init since
+    monkeypatch.setattr(runtime, "current_program", lambda: object())  # someone called ti.init since
     monkeypatch.setattr(runtime, "resident_bytes", lambda: 100)
     runtime.init_once("cpu", log_level="error")
     assert len(calls) == 5
