@@ -1,9 +1,11 @@
 """Engine invariants: conservation, neighbour search, determinism, input validation, failures."""
 import math
 import os
+import warnings
 
 import numpy as np
 import pytest
+import taichi as ti
 
 import taichi_dem as td
 from taichi_dem.errors import SimulationError
@@ -119,14 +121,12 @@ def test_an_ended_simulation_hands_its_compiled_engine_on(table1, monkeypatch):
     assert np.array_equal(b.state()["angular_velocity"], first["angular_velocity"])
     st = b._engine.st
     b.close()
-    import warnings
-
-    import taichi as ti
+    fields = [v for part in (st, st.nl) for v in vars(part).values() if isinstance(v, ti.Field)]
+    assert len(fields) > 30 and len([f for f in fields if np.any(f.to_numpy())]) > 10  # b's state is there
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # e.g. Taichi's warning on unrolling too many fields in one kernel
         st.reset()
-    fields = [v for part in (st, st.nl) for v in vars(part).values() if isinstance(v, ti.Field)]
-    assert len(fields) > 30 and not [f for f in fields if np.any(f.to_numpy())]  # all zero, a new engine's
+    assert not [f for f in fields if np.any(f.to_numpy())]  # all zero, as a new engine's
     dense_cloud(powder, steel, "f32", seed=5, n=200).run(steps=1)  # another signature: compiled anew
     assert len(built) == 2
 
@@ -606,8 +606,6 @@ def test_team_barrier_timeout_stops_the_run_with_the_last_good_state(table1, tmp
     """A team of more workers than Taichi has threads can never meet at its first barrier: the
     spin gives up, and the run stops with a SimulationError that says what to change and
     leaves the last good state on disk (instead of hanging)."""
-    import taichi as ti
-
     from taichi_dem import drivers, engine
 
     threads = ti.lang.impl.current_cfg().cpu_max_num_threads
