@@ -243,7 +243,8 @@ def size_distribution(c: SpreadConfig):
     """The powder's number-basis size distribution, cut at psd_fine_cut and psd_coarse_cut x D50.
 
     ``"pa12"``: a lognormal *volume* distribution through D10 = 0.70 D50 and D90 = 1.45 D50 (laser
-    diffraction, volume basis, as PA12 sintering-powder data sheets give them; README cites the source),
+    diffraction, volume basis, as PA12 sintering-powder data sheets give them; an assumed span of 0.75,
+    not a cited measurement: README says so, and ``--psd FILE.csv`` takes a measured one),
     turned into the number distribution exactly (Hatch-Choate: the number median is D50 exp(-3 sigma²)).
     D50 is the volume median, as a data sheet's. ``"normal"``/``"lognormal"``: number basis, D50 the number
     median. A CSV: a measured cumulative volume table in µm (rescaled so its volume median is D50)."""
