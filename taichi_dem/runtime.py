@@ -22,7 +22,7 @@ import os
 #: extra ``ti.init`` options on the CPU backend
 CPU_OPTIONS = dict(cfg_optimization=False)
 #: :func:`init_once` starts a new Taichi program once the process holds this much resident memory (bytes)
-KEEP_BELOW_BYTES = 2 * 2**30
+KEEP_BELOW_BYTES = 2**30  # a tiny spreading case holds ~0.3 GiB, a faithful one ~1.5 GiB (compiling is then minor)
 _ONCE = {}  # what init_once last started: its arguments and the program
 
 
