@@ -419,3 +419,13 @@ def test_calibration_resumes_without_rerunning_finished_runs(tmp_path, monkeypat
     calls.clear()
     cal.run(args)
     assert calls == []  # everything is in the CSV
+
+
+def test_settle_progress_lines_come_at_each_multiple_of_the_interval_from_any_start():
+    """A supply on a bed settles from the step the last pass ended at, so its chunk ends are off any grid: the
+    progress line still comes once at each multiple of the interval."""
+    from taichi_dem.scenes.spread_run import crossed
+
+    due = crossed(20000)
+    counts = (1500, 19999, 21500, 23500, 41000, 41500, 99000)
+    assert [due(n) for n in counts] == [False, False, True, False, True, False, True]

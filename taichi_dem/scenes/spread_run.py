@@ -217,6 +217,19 @@ def start_x(lay: Layout, layer: int, position, radius) -> float:
     return float(x_touch.min()) - 0.5 * lay.d_min
 
 
+def crossed(every: int):
+    """A test on a growing count: True the first time the count reaches each multiple of ``every``."""
+    last = [0]
+
+    def due(count: int) -> bool:
+        if count // every > last[0]:
+            last[0] = count // every
+            return True
+        return False
+
+    return due
+
+
 def settle(sim, c: SpreadConfig, supply_mass: float, d50: float, on_chunk=None, x_max=math.inf) -> dict:
     """Run until the kinetic energy of the particles at x <= ``x_max`` (the bed and the supply; beyond it
     is the overflow, where a sphere the last pass flung rolls on towards the end) is below
@@ -349,8 +362,10 @@ def run_spread(c: SpreadConfig, out: str, resume: bool = False, progress: bool =
                 else:
                     t0 = time.perf_counter()
 
-                    def tell(steps, ratio, k=k):
-                        if progress and steps % (10 * CHUNK) == 0:
+                    due = crossed(10 * CHUNK)  # the settle starts where the last pass ended, off the grid
+
+                    def tell(steps, ratio, k=k, due=due):
+                        if progress and due(steps):
                             print(f"  layer {k + 1}/{c.layers} settling: {steps} steps, kinetic energy "
                                   f"{ratio:.2g} x M g D50 (target {c.settle_energy:g})", flush=True)
 
