@@ -206,12 +206,16 @@ class DeviceState:
         self.order = ti.field(ti.i32, cap)
         self.bad_particle = ti.field(ti.i32, shape=())
 
+    def fields(self) -> list:
+        """Every Taichi field of this state and its neighbour list."""
+        return [v for part in (self, self.nl) for v in vars(part).values() if isinstance(v, ti.Field)]
+
     def reset(self):
         """Zero every field (particles, list rows, contact history, cells), as a new state has them:
         an engine handed to another Simulation starts from nothing of the last one's. One kernel per 24
         fields (``Field.fill`` compiles one per field: 2 s for an engine, at its first hand-on)."""
         if getattr(self, "_zeroers", None) is None:
-            every = [v for part in (self, self.nl) for v in vars(part).values() if isinstance(v, ti.Field)]
+            every = self.fields()
             self._zeroers = [zero_kernel(tuple(every[k:k + 24])) for k in range(0, len(every), 24)]
         for zero in self._zeroers:  # under Taichi's unrolling limit (32) per kernel
             zero()

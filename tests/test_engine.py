@@ -121,7 +121,7 @@ def test_an_ended_simulation_hands_its_compiled_engine_on(table1, monkeypatch):
     assert np.array_equal(b.state()["angular_velocity"], first["angular_velocity"])
     st = b._engine.st
     b.close()
-    fields = [v for part in (st, st.nl) for v in vars(part).values() if isinstance(v, ti.Field)]
+    fields = st.fields()
     assert len(fields) > 30 and len([f for f in fields if np.any(f.to_numpy())]) > 10  # b's state is there
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # e.g. Taichi's warning on unrolling too many fields in one kernel
