@@ -4,10 +4,13 @@ Each subcommand lives beside the code it drives and exposes ``register(subparser
 which adds its parser and sets ``func``; this module only assembles them. Units on the
 command line follow the paper (mm/s, µm, mm) where a subcommand says so in ``--help``.
 Invalid arguments exit with status 2 and one line naming the flag and its valid range.
+SIGTERM (what a batch scheduler or ``kill`` sends) is taken as Ctrl-C: a spreading run writes its
+checkpoint, a study keeps its finished cases, and the command exits with status 143 (130 for Ctrl-C).
 """
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from importlib import import_module
 
@@ -32,6 +35,15 @@ def _source_checkout_on_path():
     root = Path(__file__).resolve().parents[1]
     if (root / "benchmarks" / "cli.py").exists() and str(root) not in sys.path:
         sys.path.append(str(root))
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Python next runs (after the Taichi kernel in flight): every
+    ``except KeyboardInterrupt`` that saves work saves it for a kill too."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated(f"signal {signum}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,14 +72,20 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         return int(args.func(args) or 0)
     except UsageError as exc:
         print(f"taichi-dem {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -35,3 +35,32 @@ def test_help_formats(path, parser):
     assert text.startswith("usage:")
     if path == ("spread",):  # the flags in the paper's units say so
         assert "mm/s" in text and "µm" in text
+
+
+def test_sigterm_takes_the_ctrl_c_path(monkeypatch):
+    """A kill (SIGTERM) reaches the command as KeyboardInterrupt, so the code that writes a spreading run's
+    checkpoint on Ctrl-C runs for it too; the command exits 143 and the old handler is back."""
+    import os
+    import signal
+    import time
+
+    from taichi_dem import cli
+    from taichi_dem.scenes import spread_cli
+
+    saved = []
+
+    def killed(args):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(30)
+        except KeyboardInterrupt:
+            saved.append(True)
+            raise
+        return 0
+
+    monkeypatch.setattr(spread_cli, "_main", killed)
+    before = signal.getsignal(signal.SIGTERM)
+    t0 = time.perf_counter()
+    assert cli.main(["spread"]) == 128 + signal.SIGTERM
+    assert saved == [True] and time.perf_counter() - t0 < 10
+    assert signal.getsignal(signal.SIGTERM) is before
