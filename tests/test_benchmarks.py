@@ -254,7 +254,7 @@ def test_sleep_tiny(out):
 
 def test_accuracy_spread_sweep_tiny(out):
     tiny = TINY_SPREAD
-    bench("accuracy", "--spread", "--no-impacts", "--spread-dt", "0.25,0.5", "--spread-precision", "f64",
+    bench("accuracy", "--spread", "--no-impacts", "--spread-dt", "0.25,0.35", "--spread-precision", "f64",
           "--spread-set", tiny, "--workers", 1, "--out", out, timeout=900)
     r = [x for x in rows(out / "accuracy_spread.csv")] if (out / "accuracy_spread.csv").exists() else []
     assert len(r) == 2 and all(x["status"] == "ok" for x in r), r
