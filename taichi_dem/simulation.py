@@ -39,6 +39,7 @@ from .runtime import current_program as _program
 from .runtime import memoize_source_info
 from .state import DeviceState, ListGeometry, Params, Switches
 from .status import Status, unpack
+from .transfer import numpy_dtype
 from .walls import PLANE
 
 memoize_source_info()  # the same compile messages, built once (taichi_dem.runtime)
@@ -412,14 +413,15 @@ class Simulation:
         k = self.platform()
         floor = None if k is None else float(self.walls[k].point[2])
         par = self._far_parameters()
-        f = far_forces(e.st.x.to_numpy()[:n], self._host["charge"], self.domain.lo, self.domain.hi, floor=floor,
+        x = e.st.copies.pull((e.st.x,), n)[0]
+        f = far_forces(x, self._host["charge"], self.domain.lo, self.domain.hi, floor=floor,
                        alpha=par["alpha"], spacing=par["spacing"], gap=par["gap"])
-        e.st.f_far.from_numpy(self._padded(f))
+        e.st.copies.push((e.st.f_far,), (self._padded(f),))
         e.near.evaluate(n, par["alpha"], par["cutoff"], 0.0 if floor is None else floor, int(floor is not None))
-        self._far_force = e.st.f_q.to_numpy()[:n].astype(float)
+        self._far_force = e.st.copies.pull((e.st.f_q,), n)[0].astype(float)
 
     def _put_far(self, f):
-        self._engine.st.f_q.from_numpy(self._padded(f))
+        self._engine.st.copies.push((self._engine.st.f_q,), (self._padded(f),))
         self._far_force = np.asarray(f, dtype=float)
 
     def _padded(self, a):
@@ -535,32 +537,44 @@ class Simulation:
         r = h["radius"]
         mass = rho * 4.0 / 3.0 * np.pi * r**3
         inv_inertia = 1.0 / (0.4 * mass * r**2)
-        e.st.x.from_numpy(pad(h["position"], 3))
-        e.st.x_ref.from_numpy(pad(h["position"], 3))
-        e.st.v.from_numpy(pad(h["velocity"], 3).astype(rdt))
-        e.st.vp.from_numpy(pad(h["velocity"], 3).astype(rdt))
-        e.st.w.from_numpy(pad(h["angular_velocity"], 3).astype(rdt))
-        e.st.radius.from_numpy(pad(r).astype(rdt))
-        e.st.mass.from_numpy(pad(mass).astype(rdt) + (np.arange(cap) >= n))  # padding: mass 1
-        e.st.inv_inertia.from_numpy(pad(inv_inertia).astype(rdt))
-        e.st.mat.from_numpy(pad(h["material"]))
-        e.st.order.from_numpy(np.arange(cap, dtype=np.int32))  # slot = index until a list build reorders
+        st = e.st
+        put = [(st.x, pad(h["position"], 3)), (st.x_ref, pad(h["position"], 3)),
+               (st.v, pad(h["velocity"], 3).astype(rdt)), (st.vp, pad(h["velocity"], 3).astype(rdt)),
+               (st.w, pad(h["angular_velocity"], 3).astype(rdt)), (st.radius, pad(r).astype(rdt)),
+               (st.mass, pad(mass).astype(rdt) + (np.arange(cap) >= n)),  # padding: mass 1
+               (st.inv_inertia, pad(inv_inertia).astype(rdt)), (st.mat, pad(h["material"])),
+               (st.order, np.arange(cap, dtype=np.int32))]  # slot = index until a list build reorders
         if e.sw.coulomb or e.sw.far_field:
-            e.st.charge.from_numpy(pad(h["charge"]).astype(rdt))
+            put.append((st.charge, pad(h["charge"]).astype(rdt)))
+        st.copies.push(*zip(*put))
         self._host_forces = None
 
     def _pull_state(self):
-        e, n = self._engine, self.n_particles
+        n = self.n_particles
         if n == 0 or self._engine_stale:
             return
-        user = self._to_user
-        self._host["position"] = user(e.st.x.to_numpy()[:n])
-        self._host["velocity"] = user(e.st.v.to_numpy()[:n].astype(float))
-        self._host["angular_velocity"] = user(e.st.w.to_numpy()[:n].astype(float))
+        d = self._device(*self._STATE_FIELDS, optional=("asleep",))  # state()'s copy: one compile for both
+        self._host["position"] = d["x"]
+        self._host["velocity"] = d["v"].astype(float)
+        self._host["angular_velocity"] = d["w"].astype(float)
 
     def _order(self) -> np.ndarray:
         """order[p] = the index (as added) of the particle in device slot p."""
-        return self._engine.st.order.to_numpy()[:self.n_particles]
+        st = self._engine.st
+        return st.copies.pull((st.order,), self.n_particles)[0]
+
+    #: the device fields state() reads (and the sleeping flags where they exist)
+    _STATE_FIELDS = ("f", "t", "mass", "v", "w", "inv_inertia", "x", "radius", "mat")
+
+    def _device(self, *names, optional=()) -> dict:
+        """The named device fields (and those of ``optional`` the engine has), first n rows, in the order the
+        particles were added: one copy kernel per set of names (taichi_dem.transfer)."""
+        st, n = self._engine.st, self.n_particles
+        names = names + tuple(k for k in optional if hasattr(st, k) or hasattr(st.nl, k))
+        fields = [st.order] + [getattr(st, k) if hasattr(st, k) else getattr(st.nl, k) for k in names]
+        got = st.copies.pull(fields, n)
+        order = got[0]
+        return {k: self._to_user(a, order) for k, a in zip(names, got[1:])}
 
     def _to_user(self, a, order=None):
         """Rows of a device array (slot order) put in the order the particles were added."""
@@ -737,25 +751,19 @@ class Simulation:
                         radius=h["radius"].copy(), material=h["material"].copy(),
                         mass=rho * 4 / 3 * np.pi * h["radius"] ** 3, charge=h["charge"].copy())
         e = self._engine
-        order = self._order()
-        user = lambda a: self._to_user(a, order)  # noqa: E731
-        f = user(e.st.f.to_numpy()[:n].astype(float))
-        t = user(e.st.t.to_numpy()[:n].astype(float))
-        mass = user(e.st.mass.to_numpy()[:n].astype(float))
-        v = user(e.st.v.to_numpy()[:n].astype(float))
-        w = user(e.st.w.to_numpy()[:n].astype(float))
+        d = self._device(*self._STATE_FIELDS, optional=("asleep",))
+        f, t, mass, v, w = (d[k].astype(float) for k in ("f", "t", "mass", "v", "w"))
         if self._kicked:  # device holds half-step velocities: add the closing half kick here, so
             # that the device state never depends on where a run was split
             h = 0.5 * self.dt
             v = v + h * (f / mass[:, None] + np.asarray(self.gravity))
-            w = w + h * t * user(e.st.inv_inertia.to_numpy()[:n])[:, None]
+            w = w + h * t * d["inv_inertia"][:, None]
             if e.sw.sleep:
-                still = user(e.st.asleep.to_numpy()[:n]) == 1
+                still = d["asleep"] == 1
                 v[still] = 0.0
                 w[still] = 0.0
-        return dict(position=user(e.st.x.to_numpy()[:n]), velocity=v, angular_velocity=w, force=f, torque=t,
-                    radius=user(e.st.radius.to_numpy()[:n].astype(float)), material=user(e.st.mat.to_numpy()[:n]),
-                    mass=mass, charge=self._host["charge"].copy())
+        return dict(position=d["x"], velocity=v, angular_velocity=w, force=f, torque=t,
+                    radius=d["radius"].astype(float), material=d["mat"], mass=mass, charge=self._host["charge"].copy())
 
     def n_asleep(self) -> int:
         """Number of sleeping particles (0 without sleeping)."""
@@ -789,24 +797,18 @@ class Simulation:
         self._ensure_ready() if self._engine is None else None
         e, n = self._engine, self.n_particles
         order = self._order()
-        user = lambda fld: self._to_user(fld.to_numpy()[:n], order)  # noqa: E731
-        count = user(e.st.nl.count)
-        nb = user(e.st.nl.nb)
+        extra = (("home",) if e.st.nl.awake_counts else ()) + (("nb_far", "count_far") if e.st.nl.far else ())
+        d = self._device("count", "nb", "x_ref", "xi", "xi_w", "f", "t", "v", "vp", "w",
+                         optional=("mr", "mr_w", "asleep", "calm", "slept_at") + extra)
+        count, nb = d["count"], d["nb"]
         live = np.arange(nb.shape[1])[None, :] < count[:, None]
         nb = np.where(live, order[np.clip(nb, 0, n - 1)], 0)  # partner slots -> particle indices
         ck = dict(self.state(), step=self.step, time=self.time, K=e.st.K, kicked=self._kicked,
                   nb=nb.astype(np.int32), nb_count=count, half=e.sw.half, slot_order=order,
-                  x_ref=user(e.st.x_ref), xi=user(e.st.xi), xi_w=user(e.st.xi_w),
-                  force_raw=user(e.st.f), torque_raw=user(e.st.t),
-                  velocity_raw=user(e.st.v), velocity_pred=user(e.st.vp), omega_raw=user(e.st.w))
-        if hasattr(e.st, "mr"):
-            ck.update(mr=user(e.st.mr), mr_w=user(e.st.mr_w))
-        if e.sw.sleep:
-            ck.update(asleep=user(e.st.asleep), calm=user(e.st.calm), slept_at=user(e.st.slept_at))
-        if e.st.nl.awake_counts:  # each particle's cell at the last build, which the rows were searched from
-            ck.update(home=user(e.st.nl.home))
-        if e.st.nl.far:  # the charges' second list (built with the contact list; slots = indices)
-            ck.update(nb_far=user(e.st.nl.nb_far), count_far=user(e.st.nl.count_far))
+                  x_ref=d["x_ref"], xi=d["xi"], xi_w=d["xi_w"], force_raw=d["f"], torque_raw=d["t"],
+                  velocity_raw=d["v"], velocity_pred=d["vp"], omega_raw=d["w"])
+        ck.update({k: d[k] for k in ("mr", "mr_w", "asleep", "calm", "slept_at", "home", "nb_far", "count_far")
+                   if k in d})
         if e.sw.far_field and self._far_force is not None:  # held until the next refresh
             ck.update(far_force=self._far_force.copy())
         return ck
@@ -820,11 +822,18 @@ class Simulation:
         if k_old > k_new:
             raise ValueError(f"restore: checkpoint has {k_old} neighbour slots, engine {k_new}")
 
+        pending = []  # (field, padded array), written together by flush (one copy kernel)
+
         def put(field, arr, shape_tail):
-            out = np.zeros((cap,) + shape_tail, dtype=field.to_numpy().dtype)
+            out = np.zeros((cap,) + shape_tail, dtype=numpy_dtype(field))
             sl = (slice(0, n),) + tuple(slice(0, s) for s in arr.shape[1:])
             out[sl] = arr
-            field.from_numpy(out)
+            pending.append((field, out))
+
+        def flush():
+            if pending:
+                e.st.copies.push(*zip(*pending))
+                pending.clear()
 
         nb, count = np.asarray(ck["nb"]), np.asarray(ck["nb_count"])
         rows = {"xi": np.asarray(ck["xi"])}
@@ -857,7 +866,9 @@ class Simulation:
                 put(e.st.nl.nb_far, ck["nb_far"], (e.st.nl.K_far,))
                 put(e.st.nl.count_far, ck["count_far"], ())
             else:
+                flush()
                 self._rebuild(int(ck["step"]))
+        flush()
         if e.sw.far_field:  # the long-range forces the run held (slots = indices with charges)
             if "far_force" in ck and len(ck["far_force"]) == self.n_particles:
                 self._put_far(np.asarray(ck["far_force"]))
@@ -868,6 +879,7 @@ class Simulation:
         put(e.st.v, ck["velocity_raw"], (3,))
         put(e.st.vp, ck["velocity_pred"], (3,))
         put(e.st.w, ck["omega_raw"], (3,))
+        flush()
         e.sort_slabs(n)
         if e.sw.reorder and "slot_order" in ck:  # the slots the run had: the same sums, the same bits
             e.set_order(n, np.asarray(ck["slot_order"], dtype=np.int32))

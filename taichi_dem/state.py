@@ -28,6 +28,7 @@ import taichi as ti
 
 from .contact import EPSD
 from .neighbor import NeighborList
+from .transfer import Copies, FieldCopy
 
 
 @dataclass(frozen=True)
@@ -119,9 +120,10 @@ class Params:
         return c
 
     def set_pairs(self, pair_table):
-        """The material-pair table, from the host (:meth:`ContactModel.pair_table`)."""
-        for k, fld in self.pair.items():
-            fld.from_numpy(np.asarray(pair_table[k], dtype=self._np_real))
+        """The material-pair table, from the host (:meth:`ContactModel.pair_table`), in one launch."""
+        if getattr(self, "_pair_copy", None) is None:
+            self._pair_copy = FieldCopy(self.pair.values())
+        self._pair_copy.push([np.asarray(pair_table[k], dtype=self._np_real) for k in self.pair])
 
     def set_wall(self, k: int, pk: dict, mat_id: int):
         """Wall k's motion (``wall.packed(t0)``) and material id, from the host."""
@@ -205,6 +207,7 @@ class DeviceState:
         # -- slot -> Simulation index; the first failing slot of a step (NAN / LEFT_DOMAIN)
         self.order = ti.field(ti.i32, cap)
         self.bad_particle = ti.field(ti.i32, shape=())
+        self.copies = Copies()  # host <-> device copies of several fields in one launch (taichi_dem.transfer)
 
     def fields(self) -> list:
         """Every Taichi field of this state and its neighbour list."""
