@@ -18,7 +18,6 @@ contact history. Relative positions are formed in float64 and then cast, so floa
 nothing on position resolution. Device slots are not the Simulation's indices once a list build
 has renumbered them: ``order[slot]`` is the index, and every host-side array uses the index.
 """
-from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any
@@ -63,7 +62,7 @@ class Switches:
 
     @staticmethod
     def of(model, domain, walls, real, pair_list: str, sleep: bool, vdw: bool, coulomb: bool,
-           reorder: bool, one_material: int = -1, far_field: bool = False, platform: int = -1) -> Switches:
+           reorder: bool, one_material: int = -1, far_field: bool = False, platform: int = -1) -> "Switches":
         """The switches of a Simulation's engine; ``pair_list`` is "full", "half" or "slabs";
         ``platform``: the wall whose images the long-range field carries (-1: none)."""
         slabs = pair_list == "slabs"
@@ -78,6 +77,9 @@ class Switches:
                                   for k, w in enumerate(walls)),
             wall_moving=tuple(w.kind != 0 or bool(np.any(np.asarray(getattr(w, "velocity", 0.0)) != 0))
                               for w in walls))
+
+
+_VEC64 = ti.types.vector(3, ti.f64)
 
 
 @ti.data_oriented
@@ -126,13 +128,21 @@ class Params:
         self._pair_copy.push([np.asarray(pair_table[k], dtype=self._np_real) for k in self.pair])
 
     def set_wall(self, k: int, pk: dict, mat_id: int):
-        """Wall k's motion (``wall.packed(t0)``) and material id, from the host."""
-        self.w_origin[k] = pk["origin"]
-        self.w_axis[k] = pk["axis"]
-        self.w_vel[k] = pk["velocity"]
-        self.w_omega[k] = pk["omega"]
-        self.w_radius[k] = pk["radius"]
-        self.w_mat[k] = mat_id
+        """Wall k's motion (``wall.packed(t0)``) and material id, from the host, in one launch (a field
+        element set from Python compiles an accessor per field)."""
+        self._put_wall(k, np.asarray(pk["origin"], float), np.asarray(pk["axis"], float),
+                       np.asarray(pk["velocity"], float), np.asarray(pk["omega"], float), float(pk["radius"]),
+                       int(mat_id))
+
+    @ti.kernel
+    def _put_wall(self, k: ti.i32, origin: _VEC64, axis: _VEC64, vel: _VEC64, omega: _VEC64, radius: ti.f64,
+                  mat: ti.i32):
+        self.w_origin[k] = origin
+        self.w_axis[k] = axis
+        self.w_vel[k] = vel
+        self.w_omega[k] = omega
+        self.w_radius[k] = radius
+        self.w_mat[k] = mat
 
 
 @dataclass(frozen=True)
