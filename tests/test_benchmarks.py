@@ -405,7 +405,7 @@ def test_compile_options_tiny(out):
     with pytest.raises(Exception, match="key=value"):
         parse_options("cfg_optimization")
     text = bench("compile", "--n", 200, "--steps", 50, "--rounds", 1, "--options", "default;cfg_optimization=False",
-                 "--sleep", "on", "--out", out)
+                 "--sleep", "off", "--out", out)  # (sleeping off: the smaller engine, compiled twice)
     r = rows(out / "compile.csv")
     assert [x["options"] for x in r] == ["default", "cfg_optimization=False"]
     assert all(float(x["compile_s"]) > float(x["front_s"]) > 0 and float(x["run_s"]) > 0 for x in r)
