@@ -33,22 +33,16 @@ class PairLists:
         cap, real = st.capacity, sw.real
         nw = max(sw.n_walls, 1)
         vec = lambda dt, shape: ti.Vector.field(3, dt, shape=shape)  # noqa: E731
-        # scratch of a renumbering
+        # scratch of a renumbering: one per carried field (so that one loop gathers them all)
         self.perm = ti.field(ti.i32, cap)
         self.inv = ti.field(ti.i32, cap)
-        self.tmp_v = vec(ti.f64, cap)
-        self.tmp_r = ti.field(ti.f64, cap)
-        self.tmp_i = ti.field(ti.i32, cap)
         self.xi_w_tmp = vec(real, (cap, nw))
         if sw.epsd:
             self.mr_w_tmp = vec(real, (cap, nw))
-        # (field, scratch) pairs that apply_perm carries over
-        self._perm_state = ([(f, self.tmp_v) for f in (st.x, st.x_ref, st.v, st.vp, st.w, st.f, st.t)]
-                            + [(f, self.tmp_r) for f in (st.radius, st.mass, st.inv_inertia)]
-                            + [(f, self.tmp_i) for f in [st.mat, st.order]
-                               + ([st.asleep, st.calm] if sw.sleep else [])
-                               + ([st.nl.home] if st.nl.awake_counts else [])]
-                            + ([(st.slept_at, self.tmp_r)] if sw.sleep else []))
+        carried = ([st.x, st.x_ref, st.v, st.vp, st.w, st.f, st.t, st.radius, st.mass, st.inv_inertia, st.mat,
+                    st.order] + ([st.asleep, st.calm, st.slept_at] if sw.sleep else [])
+                   + ([st.nl.home] if st.nl.awake_counts else []))
+        self._perm_state = [(f, _like(f, cap)) for f in carried]  # (field, scratch) pairs apply_perm carries
         self._perm_rows = [(st.xi, st.xi_tmp)] + ([(st.mr, st.mr_tmp)] if sw.epsd else [])
         self._perm_walls = [(st.xi_w, self.xi_w_tmp)] + ([(st.mr_w, self.mr_w_tmp)] if sw.epsd else [])
 
@@ -150,13 +144,15 @@ class PairLists:
         ti.loop_config(serialize=self.st.nl.light)
         for p in range(n):
             self.inv[self.perm[p]] = p
-        for fld, tmp in ti.static(self._perm_state):
-            ti.loop_config(serialize=self.st.nl.light)
-            for p in range(n):
-                tmp[p] = ti.cast(fld[self.perm[p]], tmp.dtype)
-            ti.loop_config(serialize=self.st.nl.light)
-            for p in range(n):
-                fld[p] = ti.cast(tmp[p], fld.dtype)
+        ti.loop_config(serialize=self.st.nl.light)
+        for p in range(n):
+            q = self.perm[p]
+            for fld, tmp in ti.static(self._perm_state):
+                tmp[p] = fld[q]
+        ti.loop_config(serialize=self.st.nl.light)
+        for p in range(n):
+            for fld, tmp in ti.static(self._perm_state):
+                fld[p] = tmp[p]
         ti.loop_config(serialize=self.st.nl.light)
         for p in range(n):
             q = self.perm[p]
@@ -189,3 +185,10 @@ class PairLists:
         self.perm.from_numpy(perm)
         self.apply_perm(n)
         self.sort_slabs(n)  # as reorder leaves them
+
+
+def _like(f, cap: int):
+    """A field of ``cap`` elements of ``f``'s kind and dtype (scratch for a per-particle field)."""
+    if isinstance(f, ti.MatrixField):
+        return ti.Vector.field(f.n, f.dtype, cap)
+    return ti.field(f.dtype, cap)
