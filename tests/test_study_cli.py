@@ -374,3 +374,16 @@ def test_study_with_a_failing_case_still_fits_and_reports_it(tmp_path, capsys):
     assert all(rsmj[r]["n_obs"] == 12 for r in RESP)
     report = (out / "report.md").read_text()
     assert "FAILED" in report and "stand-in failure" in report and (out / "pareto.csv").exists()
+
+
+def test_the_dask_benchmark_study_config_loads():
+    """benchmarks/study_tiny.toml (RESULTS, the study through Dask) is a valid study of 13 smoke cases whose
+    base parameters are spreading-case fields."""
+    from pathlib import Path
+
+    from taichi_dem.scenes.spreading import SpreadConfig
+    from taichi_dem.study.pipeline import StudyConfig
+
+    cfg = StudyConfig.from_toml(Path(__file__).resolve().parents[1] / "benchmarks" / "study_tiny.toml")
+    assert [f.param for f in cfg.factors] == ["vs_mm_s", "d50_um"] and not cfg.verify
+    SpreadConfig.from_dict(dict(cfg.base, vs_mm_s=300.0, d50_um=50.0))  # raises on an unknown or bad field
