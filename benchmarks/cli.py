@@ -5,7 +5,8 @@ side by side), ``accuracy`` (run time against error of binary impacts and the sp
 (stability stress tests, PASS/FAIL), ``sleep`` (spreading indices with and without sleeping, over seeds), ``rest``
 (the cost of a sleeping particle against an awake one),
 ``knobs`` (the spreading indices' error at other dt and precision settings, over seeds), ``cutoffs``
-(the force error and cost of the Coulomb and vdW cutoffs) and ``compile`` (Taichi's compile options).
+(the force error and cost of the Coulomb and vdW cutoffs), ``compile`` (Taichi's compile options) and
+``paper-scale`` (one pass of the spreading case at the paper's particle count).
 ``register(subparsers)`` adds ``bench`` to the ``taichi-dem`` CLI.
 Modules are imported lazily, so building the parser imports no Taichi.
 """
@@ -26,6 +27,7 @@ SUBCOMMANDS = {
     "knobs": ("benchmarks.knobs", "run time against error of the spreading case's speed knobs, paired over seeds"),
     "cutoffs": ("benchmarks.cutoffs", "run time against error of the Coulomb and vdW cutoffs on the settled bed"),
     "compile": ("benchmarks.compile", "compile time, run time and bits under Taichi's compile options"),
+    "paper-scale": ("benchmarks.paper_scale", "one pass of the spreading case at the paper's 215,000 particles"),
 }
 
 

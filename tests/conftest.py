@@ -83,7 +83,7 @@ FIRST = ("test_threads.py", "test_benchmarks.py::test_sleep_tiny", "test_benchma
          "test_benchmarks.py::test_stress_tiny", "test_benchmarks.py::test_throughput_tiny",
          "test_benchmarks.py::test_cutoffs_tiny", "test_spread.py::test_tiny_two_layer",
          "test_spread.py::test_resumed_spread", "test_benchmarks.py::test_accuracy_spread",
-         "test_benchmarks.py::test_compile_options")
+         "test_benchmarks.py::test_compile_options", "test_benchmarks.py::test_paper_scale")
 
 
 @pytest.hookimpl(tryfirst=True)  # before xdist's worker reads the marks

@@ -410,3 +410,24 @@ def test_compile_options_tiny(out):
     assert [x["options"] for x in r] == ["default", "cfg_optimization=False"]
     assert all(float(x["compile_s"]) > float(x["front_s"]) > 0 and float(x["run_s"]) > 0 for x in r)
     assert r[1]["same_bits"] == "True", text
+
+
+def test_paper_scale_tiny(out):
+    """The supply is sized to --particles by the width; a finished run reports its phases, memory, sleeping
+    share and indices; a run stopped at its wall-time budget leaves a checkpoint to resume."""
+    from benchmarks.paper_scale import sized_config
+
+    c, n = sized_config(215_000, {})
+    assert abs(n - 215_000) < 2000 and c.layers == 1
+    tiny = ("vs_mm_s=300,roller_diameter_mm=4,psd=normal,layer_thickness_um=100,length_mm=0.3,settle_steps=3000,"
+            f"dt_fraction=0.35,frames=0,cache_dir={out / 'cache'}")
+    text = bench("paper-scale", "--particles", 800, "--set", tiny, "--out", out / "full")
+    assert "finished" in text
+    row = rows(out / "full" / "paper_scale.csv")[0]
+    assert row["finished"] == "True" and abs(int(row["particles"]) - 800) <= 8
+    assert float(row["pass_fraction"]) == pytest.approx(1.0, abs=0.05) and 0 <= float(row["asleep_mean"]) <= 1
+    assert 0 < float(row["peak_rss_gib"]) < 4 and float(row["pass_mps"]) > 0
+    assert 0 < float(row["bulk_density_kg_m3"]) < 1000 and float(row["supply_left_fraction"]) > 0.2
+    bench("paper-scale", "--particles", 800, "--set", tiny, "--out", out / "cut", "--budget-s", 5)
+    assert rows(out / "cut" / "paper_scale.csv")[0]["finished"] == "False"
+    assert (out / "cut" / "run" / "checkpoint.npz").exists()

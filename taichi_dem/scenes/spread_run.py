@@ -409,6 +409,9 @@ def run_spread(c: SpreadConfig, out: str, resume: bool = False, progress: bool =
                 state["pass_wall"] = 0.0
                 checkpoint()
     except KeyboardInterrupt:
+        if sim is None:  # before the first supply existed: nothing to keep
+            print(f"interrupted before the first supply was laid: no checkpoint; run {out} again", file=sys.stderr)
+            raise
         checkpoint()
         print(f"interrupted: checkpoint written to {ck_path}; continue with --resume {out}", file=sys.stderr)
         raise
