@@ -134,38 +134,32 @@ def _kernels(layout, inner):
     N = ti.types.ndarray(dtype=ti.i32, ndim=2 + len(inner))
 
     @ti.kernel
-    def pull(re: R, it: N, n: ti.i32):
+    def copy(re: R, it: N, n: ti.i32, to_fields: ti.template()):
         for I in ti.grouped(ti.ndrange(n, *inner)):
             for f, is_int, c, w in ti.static(layout):
-                if ti.static(w == 0):
+                for d in ti.static(range(max(w, 1))):
                     if ti.static(is_int):
-                        it[I, c] = ti.cast(f[I], ti.i32)
+                        _move(f, I, it, c, d, w, to_fields)
                     else:
-                        re[I, c] = ti.cast(f[I], ti.f64)
-                else:
-                    for d in ti.static(range(w)):
-                        if ti.static(is_int):
-                            it[I, c + d] = ti.cast(f[I][d], ti.i32)
-                        else:
-                            re[I, c + d] = ti.cast(f[I][d], ti.f64)
+                        _move(f, I, re, c, d, w, to_fields)
 
-    @ti.kernel
-    def push(re: R, it: N, n: ti.i32):
-        for I in ti.grouped(ti.ndrange(n, *inner)):
-            for f, is_int, c, w in ti.static(layout):
-                if ti.static(w == 0):
-                    if ti.static(is_int):
-                        f[I] = ti.cast(it[I, c], f.dtype)
-                    else:
-                        f[I] = ti.cast(re[I, c], f.dtype)
-                else:
-                    for d in ti.static(range(w)):
-                        if ti.static(is_int):
-                            f[I][d] = ti.cast(it[I, c + d], f.dtype)
-                        else:
-                            f[I][d] = ti.cast(re[I, c + d], f.dtype)
+    return (lambda re, it, n: copy(re, it, n, False)), (lambda re, it, n: copy(re, it, n, True))
 
-    return pull, push
+
+@ti.func
+def _move(f: ti.template(), I, buf: ti.template(), c: ti.template(), d: ti.template(), w: ti.template(),
+          to_fields: ti.template()):
+    """One number between element I of field f (its component d if a vector, w > 0) and column c + d of buf."""
+    if ti.static(w == 0):
+        if ti.static(to_fields):
+            f[I] = ti.cast(buf[I, c], f.dtype)
+        else:
+            buf[I, c] = f[I]
+    else:
+        if ti.static(to_fields):
+            f[I][d] = ti.cast(buf[I, c + d], f.dtype)
+        else:
+            buf[I, c + d] = f[I][d]
 
 
 class Copies:
