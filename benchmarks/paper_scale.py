@@ -71,20 +71,19 @@ def run(args, argv=None) -> int:
     if args.dry_run:
         return 0
     from taichi_dem.scenes.spread_run import run_spread
+    from taichi_dem.scenes.spreading import Layout
 
     out = common.out_dir(args.out)
+    x_end = Layout.of(c).x_end
     chunks = []  # per pass chunk: (wall s since the start, step, asleep fraction, pass fraction, spheres)
     t0 = time.perf_counter()
 
     def on_chunk(sim, roller, k):
-        x0, x1 = roller.start_x, c_lay.x_end
-        frac = (roller.axis_x(sim.time) - x0) / max(x1 - x0, 1e-30)
+        x0 = roller.start_x
+        frac = (roller.axis_x(sim.time) - x0) / max(x_end - x0, 1e-30)
         chunks.append((time.perf_counter() - t0, sim.step, sim.n_asleep() / max(sim.n_particles, 1), frac,
                        sim.n_particles))
 
-    from taichi_dem.scenes.spreading import Layout
-
-    c_lay = Layout.of(c)
     if args.budget_s > 0:
         def _stop(signum, frame):
             raise _Budget(f"wall-time budget of {args.budget_s:g} s")

@@ -79,6 +79,8 @@ class FieldCopy:
         if not 0 <= n <= self.rows or any(len(a) != n for a in arrays):
             raise ValueError(f"FieldCopy.push: every array needs the same number of rows, at most {self.rows}; "
                              f"got {[len(a) for a in arrays]}")
+        for part, idx in self._parts:  # every shape checked before anything is written
+            part.check([arrays[i] for i in idx], n)
         for part, idx in self._parts:
             part.push([arrays[i] for i in idx], n)
 
@@ -87,7 +89,7 @@ class _Part:
     """Up to FIELDS_PER_KERNEL fields packed as the columns of a float64 and an int32 array."""
 
     def __init__(self, fields, inner):
-        self.fields, self.inner = fields, inner
+        self.inner = inner
         layout, cols = [], [0, 0]  # (field, is_int, first column, width)
         for f in fields:
             w, i = _width(f), int(_is_int(f))
@@ -112,13 +114,16 @@ class _Part:
             out.append(np.ascontiguousarray(a, dtype=numpy_dtype(f)))
         return out
 
-    def push(self, arrays, n):
-        re, it = self._buffers(n)
-        for (f, is_int, c, w), a in zip(self.layout, arrays):
+    def check(self, arrays, n):
+        for (f, _, _, w), a in zip(self.layout, arrays):
             want = (n,) + self.inner + ((w,) if w else ())
             if a.shape != want:
                 raise ValueError(f"FieldCopy.push: an array for a field of shape {f.shape} (element width "
                                  f"{w or 1}) must have shape {want}, got {a.shape}")
+
+    def push(self, arrays, n):
+        re, it = self._buffers(n)
+        for (_, is_int, c, w), a in zip(self.layout, arrays):
             dst = it if is_int else re
             if w == 0:
                 dst[..., c] = a

@@ -64,3 +64,14 @@ def test_bad_shapes_are_refused_naming_them(ti_cpu):
         copy.push([np.zeros(10), np.zeros((9, 3))])
     with pytest.raises(ValueError, match="n must be in 0..10, got 11"):
         copy.pull(11)
+
+
+def test_a_refused_push_writes_nothing(ti_cpu):
+    import taichi as ti
+
+    from taichi_dem.transfer import FieldCopy
+
+    a, b = ti.field(ti.f64, 6), ti.field(ti.i32, (6, 4))  # two kernels: one per shape after the first axis
+    with pytest.raises(ValueError, match=r"must have shape \(6, 4\)"):
+        FieldCopy([a, b]).push([np.ones(6), np.ones((6, 3), np.int32)])
+    assert not a.to_numpy().any() and not b.to_numpy().any()
